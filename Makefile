@@ -1,0 +1,34 @@
+# Both targets do all the set-up on a fresh machine: a .venv, torch first (CPU build by default;
+# an unpinned torch pulls a multi-GB CUDA build), then the package with its dev extras.
+PYTHON ?= python3
+TORCH ?= torch==2.13.0
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.augundo-installed
+THREADS ?= 2
+
+.PHONY: setup test test-all demo bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q "$(TORCH)"
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python -m pytest -q
+
+test-all: $(STAMP)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python -m pytest -q -m ''
+
+demo: $(STAMP)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python examples/demo.py
+
+bench: $(STAMP)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/augment.py
+
+clean:
+	rm -rf $(VENV) runs examples/out

@@ -1,0 +1,77 @@
+"""wrap(): augment any iterable of batches where the model runs."""
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+
+import torch
+
+from .pipeline import Pipeline
+from .record import Record
+
+
+def _to_dict(batch: object, keys: Sequence[str] | None) -> dict:
+    if isinstance(batch, Mapping):
+        return dict(batch)
+    if isinstance(batch, (tuple, list)):
+        if keys is None:
+            raise ValueError("batch is a tuple/list: pass keys=(...) naming its entries, e.g. keys=('image', 'sparse_depth', 'intrinsics')")
+        if len(keys) != len(batch):
+            raise ValueError(f"batch has {len(batch)} entries but keys names {len(keys)}: {tuple(keys)}")
+        return dict(zip(keys, batch))
+    raise TypeError(f"batch must be a dict or a tuple/list of tensors, got {type(batch).__name__}")
+
+
+def _move(batch: dict, device: torch.device | None) -> dict:
+    if device is None:
+        return batch
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
+    """Wrap ANY iterable of batches: yields ``(out, record, original_batch)``.
+
+    Each batch is turned into a dict (tuples via ``keys``), moved to ``device`` first so the
+    augmentation runs where the model runs, then augmented by ``pipe``. ``len()`` works when
+    the loader has one, so progress bars can show it.
+
+    Args:
+        loader: an iterable of dict batches, or of tuples/lists with ``keys``.
+        pipe: the :class:`Pipeline`.
+        device: where to move tensors first (None: leave them).
+        keys: names of the entries of tuple batches.
+        generator: CPU generator or seed for the whole iteration (None: fresh entropy).
+
+    Example:
+        >>> import torch, augundo
+        >>> data = [(torch.rand(2, 3, 32, 64), torch.zeros(2, 1, 32, 64))]
+        >>> for out, record, batch in augundo.wrap(data, augundo.preset("standard"), keys=("image", "sparse_depth")):
+        ...     print(out["image"].shape, record.batch_size)
+        torch.Size([2, 3, 32, 64]) 2
+    """
+
+    def __init__(
+        self,
+        loader: Iterable,
+        pipe: Pipeline,
+        device: str | torch.device | None = None,
+        keys: Sequence[str] | None = None,
+        generator: torch.Generator | int | None = None,
+    ) -> None:
+        if not isinstance(pipe, Pipeline):
+            raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
+        self.loader, self.pipe, self.keys = loader, pipe, tuple(keys) if keys is not None else None
+        self.device = torch.device(device) if device is not None else None
+        if generator is None or isinstance(generator, int):
+            import secrets
+
+            generator = torch.Generator().manual_seed(secrets.randbits(62) if generator is None else generator)
+        self.generator = generator
+
+    def __len__(self) -> int:
+        return len(self.loader)  # type: ignore[arg-type]
+
+    def __iter__(self) -> Iterator[tuple[dict, Record, dict]]:
+        for raw in self.loader:
+            batch = _move(_to_dict(raw, self.keys), self.device)
+            out, record = self.pipe(batch, generator=self.generator)
+            yield out, record, batch

@@ -1,0 +1,1 @@
+"""Integrations of augundo with training code (SC-Depth)."""

@@ -1,0 +1,46 @@
+"""Augment -> predict -> undo on a real photo with real depth (Middlebury Motorcycle).
+
+    python examples/roundtrip.py            # writes examples/out/roundtrip.png
+
+Stands in for the network with the augmented ground-truth depth (``out["depth"]`` is warped
+exactly like a prediction would be), so the undone map must equal the original depth wherever
+``valid`` is True: the printed error is the round-trip error of the warp itself.
+"""
+from __future__ import annotations
+
+import torch
+
+import augundo
+from _common import OUT, motorcycle, rgb, save_grid
+
+
+def main() -> None:
+    one = motorcycle()
+    batch = {k: v.repeat(4, 1, 1, 1) if v.ndim == 4 else v.repeat(4, 1, 1) for k, v in one.items()}
+    pipe = augundo.Pipeline([
+        augundo.Brightness((0.6, 1.4), p=1.0), augundo.Hue((-0.1, 0.1), p=1.0),
+        augundo.PatchRemoval(density=(0.002, 0.004), p=1.0), augundo.PointRemoval(rate=(0.6, 0.7), p=0.5),
+        augundo.HorizontalFlip(p=0.5), augundo.Rotate((-20, 20), p=1.0), augundo.ResizeDown((0.7, 0.9), p=0.5),
+    ])
+    out, record = pipe(batch, generator=torch.Generator().manual_seed(3))
+    pred_aug = out["depth"]  # a perfect "network" on the augmented view
+    pred, valid = record.undo(pred_aug, mode="nearest")
+    gt = batch["depth"]
+    both = valid & (gt > 0) & (pred > 0)
+    err = ((pred - gt).abs()[both] / gt[both]).mean()
+    print(f"valid: {valid.float().mean():.1%} of original pixels; mean |undo - gt| / gt on valid = {err:.2e}")
+    print(f"sparse points: {int((batch['sparse_depth'] > 0).sum())} in, {int((out['sparse_depth'] > 0).sum())} out")
+    print("K of sample 0 after augmentation:\n", out["intrinsics"][0])
+    rows = []
+    for b in range(2):
+        rows.append([
+            ("original", rgb(batch["image"][b])), ("augmented (network input)", rgb(out["image"][b])),
+            ("augmented depth = 'prediction'", pred_aug[b, 0].numpy()), ("undone", pred[b, 0].numpy()),
+            ("valid", valid[b, 0].numpy()),
+        ])
+    path = save_grid(OUT / "roundtrip.png", rows, "augment -> predict -> undo (Middlebury Motorcycle)")
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

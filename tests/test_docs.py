@@ -1,0 +1,16 @@
+"""The documentation's code blocks run: every `>>>` example in docs/augundo.md must hold."""
+from __future__ import annotations
+
+import doctest
+from pathlib import Path
+
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+@pytest.mark.parametrize("page", ["augundo.md"])
+def test_doc_examples_run(page: str) -> None:
+    result = doctest.testfile(str(DOCS / page), module_relative=False, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 5, f"{page} lost its examples"
+    assert result.failed == 0

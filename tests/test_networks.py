@@ -1,0 +1,275 @@
+"""Tests of integrations.sc_depth.networks / resnet: torchvision key parity, pretrained loading, outputs."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from integrations.sc_depth.losses import total_loss
+from integrations.sc_depth.networks import (
+    DispResNet, PoseResNet, ResNetEncoder, load_pretrained, normalize_image, resnet18, resnet50,
+)
+
+
+
+# ---------------------------------------------------------------- torchvision parity
+
+def _bn(prefix: str, c: int) -> list[tuple[str, tuple[int, ...]]]:
+    return [(f"{prefix}.weight", (c,)), (f"{prefix}.bias", (c,)), (f"{prefix}.running_mean", (c,)),
+            (f"{prefix}.running_var", (c,)), (f"{prefix}.num_batches_tracked", ())]
+
+
+def _torchvision_resnet18_state() -> list[tuple[str, tuple[int, ...]]]:
+    """torchvision.models.resnet18().state_dict() key order and shapes, from its published architecture."""
+    keys = [("conv1.weight", (64, 3, 7, 7))] + _bn("bn1", 64)
+    in_ch = 64
+    for stage, planes in enumerate([64, 128, 256, 512], start=1):
+        for blk in range(2):
+            p, cin = f"layer{stage}.{blk}", in_ch if blk == 0 else planes
+            keys += [(f"{p}.conv1.weight", (planes, cin, 3, 3))] + _bn(f"{p}.bn1", planes)
+            keys += [(f"{p}.conv2.weight", (planes, planes, 3, 3))] + _bn(f"{p}.bn2", planes)
+            if blk == 0 and stage > 1:
+                keys += [(f"{p}.downsample.0.weight", (planes, in_ch, 1, 1))] + _bn(f"{p}.downsample.1", planes)
+        in_ch = planes
+    return keys + [("fc.weight", (1000, 512)), ("fc.bias", (1000,))]
+
+
+def test_resnet18_state_dict_matches_torchvision_names_order_and_shapes():
+    got = [(k, tuple(v.shape)) for k, v in resnet18().state_dict().items()]
+    assert got == _torchvision_resnet18_state()
+    assert len(got) == 122 and len(list(resnet18().parameters())) == 62
+
+
+def test_parameter_counts_match_torchvision():
+    assert sum(p.numel() for p in resnet18().parameters()) == 11_689_512
+    assert sum(p.numel() for p in resnet50().parameters()) == 25_557_032
+
+
+def test_resnet50_layout_is_torchvision_v1_5():
+    net = resnet50()
+    sd = net.state_dict()
+    assert len(list(net.parameters())) == 161
+    assert sd["layer1.0.downsample.0.weight"].shape == (256, 64, 1, 1)  # stride-1 downsample in layer1
+    assert sd["layer1.0.conv3.weight"].shape == (256, 64, 1, 1)
+    assert sd["layer4.2.conv3.weight"].shape == (2048, 512, 1, 1)
+    assert sd["fc.weight"].shape == (1000, 2048)
+    assert net.layer2[0].conv2.stride == (2, 2) and net.layer2[0].conv1.stride == (1, 1)  # stride on the 3x3
+    assert "layer1.1.downsample.0.weight" not in sd
+
+
+def test_init_is_torchvision_kaiming_fan_out():
+    w = resnet18().layer3[0].conv2.weight  # 256 out channels, 3x3: fan_out = 256 * 9
+    assert w.std().item() == pytest.approx((2.0 / (256 * 9)) ** 0.5, rel=0.05)
+    assert torch.equal(resnet18().bn1.weight, torch.ones(64))
+
+
+@pytest.mark.parametrize("num_layers, channels", [(18, (64, 64, 128, 256, 512)), (50, (64, 256, 512, 1024, 2048))])
+def test_encoder_features(num_layers, channels):
+    enc = ResNetEncoder(num_layers).eval()
+    assert enc.num_ch_enc == channels
+    with torch.no_grad():
+        feats = enc(torch.rand(1, 3, 64, 96))
+    assert [tuple(f.shape) for f in feats] == [(1, c, 64 // 2 ** (k + 1), 96 // 2 ** (k + 1)) for k, c in enumerate(channels)]
+
+
+def test_bad_num_layers_is_a_value_error():
+    with pytest.raises(ValueError, match="num_layers"):
+        ResNetEncoder(34)
+
+
+# ---------------------------------------------------------------- pretrained loading
+
+def _imagenet_file(tmp_path, net=None, drop_batches_tracked=True, name="resnet18.pth"):
+    net = net or resnet18()
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):  # make buffers distinguishable from a fresh init
+                m.running_mean.uniform_(-1, 1)
+                m.running_var.uniform_(0.5, 2)
+                m.weight.uniform_(0.5, 1.5)
+    sd = net.state_dict()
+    if drop_batches_tracked:  # older torchvision files have no num_batches_tracked
+        sd = {k: v for k, v in sd.items() if not k.endswith("num_batches_tracked")}
+    path = tmp_path / name
+    torch.save(sd, path)
+    return path, sd
+
+
+def test_load_pretrained_round_trip_into_depth_net(tmp_path):
+    path, sd = _imagenet_file(tmp_path)
+    sd["fc.weight"] = torch.zeros(10, 512)  # a different head is ignored
+    sd["fc.bias"] = torch.zeros(10)
+    torch.save(sd, path)
+    net = DispResNet(18, pretrained=str(path))
+    got = net.encoder.encoder.state_dict()
+    for k, v in sd.items():
+        if not k.startswith("fc."):
+            assert torch.equal(got[k], v), k
+    assert got["fc.weight"].shape == (1000, 512)
+
+
+def test_load_pretrained_pose_net_repeats_and_halves_conv1(tmp_path):
+    path, sd = _imagenet_file(tmp_path, drop_batches_tracked=False)
+    net = PoseResNet(18, pretrained=path)
+    enc = net.encoder.encoder
+    torch.testing.assert_close(enc.conv1.weight, torch.cat([sd["conv1.weight"]] * 2, 1) / 2)
+    assert torch.equal(enc.layer4[1].conv2.weight, sd["layer4.1.conv2.weight"])
+    single = resnet18()
+    load_pretrained(single, path)
+    x = torch.rand(1, 3, 32, 32)
+    torch.testing.assert_close(enc.conv1(torch.cat([x, x], 1)), single.conv1(x), rtol=1e-5, atol=1e-5)
+
+
+def test_load_pretrained_accepts_encoder_and_leaves_decoder(tmp_path):
+    path, sd = _imagenet_file(tmp_path)
+    net = DispResNet(18)
+    before = {k: v.clone() for k, v in net.decoder.state_dict().items()}
+    load_pretrained(net.encoder, path)
+    assert torch.equal(net.encoder.encoder.conv1.weight, sd["conv1.weight"])
+    assert all(torch.equal(v, before[k]) for k, v in net.decoder.state_dict().items())
+
+
+def test_load_pretrained_missing_file_names_the_path(tmp_path):
+    path = tmp_path / "nope.pth"
+    with pytest.raises(FileNotFoundError, match="nope.pth"):
+        DispResNet(18, pretrained=str(path))
+
+
+def test_load_pretrained_missing_key_is_an_error(tmp_path):
+    path, sd = _imagenet_file(tmp_path)
+    del sd["layer3.1.bn2.weight"]
+    torch.save(sd, path)
+    with pytest.raises(ValueError, match=r"resnet18\.pth.*layer3\.1\.bn2\.weight"):
+        load_pretrained(DispResNet(18), path)
+
+
+def test_load_pretrained_unexpected_key_is_an_error(tmp_path):
+    path, sd = _imagenet_file(tmp_path)
+    sd["layer5.0.conv1.weight"] = torch.zeros(1)
+    torch.save(sd, path)
+    with pytest.raises(ValueError, match="unexpected.*layer5"):
+        load_pretrained(ResNetEncoder(18), path)
+
+
+def test_load_pretrained_wrong_architecture_is_an_error(tmp_path):
+    path, _ = _imagenet_file(tmp_path, resnet50(), name="r50.pth")
+    with pytest.raises(ValueError, match="r50.pth"):
+        load_pretrained(DispResNet(18), path)
+
+
+def test_load_pretrained_rejects_non_state_dict(tmp_path):
+    path = tmp_path / "list.pth"
+    torch.save([torch.zeros(1)], path)
+    with pytest.raises(ValueError, match="list.pth"):
+        load_pretrained(DispResNet(18), path)
+    with pytest.raises(TypeError, match="module"):
+        load_pretrained(torch.nn.Linear(2, 2), path)
+
+
+# ---------------------------------------------------------------- the release's checkpoint layout
+
+def test_disp_resnet_keys_follow_the_release_layout():
+    sd = DispResNet(18).state_dict()
+    enc = {k[len("encoder.encoder."):] for k in sd if k.startswith("encoder.encoder.")}
+    assert enc == {k for k, _ in _torchvision_resnet18_state()}
+    # the release's DepthDecoder ModuleList: (upconv, i, 0), (upconv, i, 1) for i = 4..0, then dispconv 0..3
+    expected = [(256, 512), (256, 512), (128, 256), (128, 256), (64, 128), (64, 128), (32, 64), (32, 96), (16, 32), (16, 16)]
+    for idx, (out_ch, in_ch) in enumerate(expected):
+        assert sd[f"decoder.decoder.{idx}.conv.conv.weight"].shape == (out_ch, in_ch, 3, 3), idx
+    for s, in_ch in enumerate([16, 32, 64, 128]):
+        assert sd[f"decoder.decoder.{10 + s}.conv.weight"].shape == (1, in_ch, 3, 3)
+    assert len([k for k in sd if k.startswith("decoder.")]) == 28
+
+
+def test_pose_resnet_keys_follow_the_release_layout():
+    sd = PoseResNet(18).state_dict()
+    assert sd["encoder.encoder.conv1.weight"].shape == (64, 6, 7, 7)
+    shapes = [(256, 512, 1, 1), (256, 256, 3, 3), (256, 256, 3, 3), (6, 256, 1, 1)]
+    assert [tuple(sd[f"decoder.net.{i}.weight"].shape) for i in range(4)] == shapes
+    assert len([k for k in sd if k.startswith("decoder.")]) == 8
+
+
+# ---------------------------------------------------------------- outputs
+
+def test_disp_resnet_train_and_eval_outputs():
+    net = DispResNet(18)
+    x = torch.rand(2, 3, 64, 224)
+    disps = net(x)
+    assert [tuple(d.shape) for d in disps] == [(2, 1, 64 // 2 ** s, 224 // 2 ** s) for s in range(4)]
+    for d in disps:
+        assert d.min() >= 0.01 and d.max() <= 10.01
+    net.eval()
+    with torch.no_grad():
+        out = net(x)
+    assert isinstance(out, list) and len(out) == 1 and out[0].shape == (2, 1, 64, 224)
+
+
+@pytest.mark.parametrize("bias, value", [(50.0, 10.01), (-50.0, 0.01)])
+def test_disparity_is_10_sigmoid_plus_0_01(bias, value):
+    net = DispResNet(18)
+    with torch.no_grad():
+        for s in range(4):
+            head = net.decoder.decoder[10 + s].conv
+            head.weight.zero_()
+            head.bias.fill_(bias)
+        disps = net(torch.rand(1, 3, 64, 64))
+    for d in disps:
+        torch.testing.assert_close(d, torch.full_like(d, value))
+
+
+def test_disp_resnet50_shapes():
+    net = DispResNet(50).eval()
+    with torch.no_grad():
+        out = net(torch.rand(1, 3, 64, 64))
+    assert out[0].shape == (1, 1, 64, 64)
+
+
+def test_networks_normalise_inputs_like_the_release():
+    torch.manual_seed(1)
+    a = DispResNet(18).eval()
+    b = DispResNet(18, normalize_input=False).eval()
+    b.load_state_dict(a.state_dict())
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(a(x)[0], b(normalize_image(x))[0])
+        assert (a(x)[0] - b(x)[0]).abs().max() > 1e-4
+    torch.testing.assert_close(normalize_image(torch.tensor(0.45)), torch.tensor(0.0))
+
+
+def test_pose_resnet_output_scale_and_order():
+    net = PoseResNet(18)
+    x1, x2 = torch.rand(2, 3, 64, 96), torch.rand(2, 3, 64, 96)
+    out = net(x1, x2)
+    assert out.shape == (2, 6) and torch.isfinite(out).all()
+    assert not torch.allclose(out, net(x2, x1))  # order of the frames matters
+    with torch.no_grad():
+        net.decoder.net[3].weight.zero_()
+        net.decoder.net[3].bias.copy_(torch.arange(1.0, 7.0))
+        torch.testing.assert_close(net(x1, x2), 0.01 * torch.arange(1.0, 7.0).expand(2, 6))
+
+
+@pytest.mark.parametrize("shape", [(1, 3, 60, 96), (1, 3, 32, 96), (1, 1, 64, 96), (3, 64, 96)])
+def test_networks_reject_bad_images(shape):
+    with pytest.raises(ValueError, match="img"):
+        DispResNet(18)(torch.rand(shape))
+    with pytest.raises(ValueError, match="img1"):
+        PoseResNet(18)(torch.rand(shape), torch.rand(shape))
+
+
+def test_one_training_step_reaches_every_network():
+    """DispResNet + PoseResNet + total_loss: gradients reach the encoders and all decoder heads."""
+    torch.manual_seed(2)
+    disp_net, pose_net = DispResNet(18), PoseResNet(18)
+    b, h, w = 2, 64, 96
+    tgt, refs = torch.rand(b, 3, h, w), [torch.rand(b, 3, h, w) for _ in range(2)]
+    K = torch.tensor([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1]]).expand(b, 3, 3)
+    tgt_depth = [1 / d for d in disp_net(tgt)]
+    ref_depths = [[1 / d for d in disp_net(r)] for r in refs]
+    poses = [pose_net(tgt, r) for r in refs]
+    poses_inv = [pose_net(r, tgt) for r in refs]
+    loss, terms = total_loss(tgt, refs, tgt_depth, ref_depths, poses, poses_inv, K, min_valid=100, max_scales=4)
+    loss.backward()
+    assert torch.isfinite(loss) and all(v > 0 for v in terms.values())
+    for name, p in [("enc", disp_net.encoder.encoder.conv1.weight), ("disp0", disp_net.decoder.decoder[10].conv.weight),
+                    ("disp3", disp_net.decoder.decoder[13].conv.weight), ("pose_enc", pose_net.encoder.encoder.conv1.weight),
+                    ("pose_dec", pose_net.decoder.net[3].weight)]:
+        assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name

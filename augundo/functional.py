@@ -149,6 +149,8 @@ def affine_grid_xy(
 def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """Separable equivalent of ``F.affine_grid(theta, (B,C,h,w), align_corners=False)``.
 
+    Each plane is written straight into the (B,h,w,2) grid (no stacking copy).
+
     Args:
         theta: (B,2,3) or (B,3,3) map from output to input normalised coordinates.
         size: (h, w) of the grid.
@@ -156,7 +158,15 @@ def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, 
     Returns:
         (B,h,w,2) grid of ``dtype`` on ``device``.
     """
-    return torch.stack(affine_grid_xy(theta, size, dtype, device), dim=-1)
+    h, w = size
+    t = theta[:, :2, :].to(device, dtype)
+    u = (torch.arange(w, device=device, dtype=dtype) * 2 + 1) / w - 1
+    v = (torch.arange(h, device=device, dtype=dtype) * 2 + 1) / h - 1
+    grid = torch.empty(t.shape[0], h, w, 2, device=device, dtype=dtype)
+    for k in range(2):
+        torch.add(t[:, k, 0, None, None] * u, t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None],
+                  out=grid[..., k])
+    return grid
 
 
 def _flip(x: torch.Tensor, key: str) -> torch.Tensor:
@@ -211,9 +221,15 @@ def warp_with_valid(
     sub_idx = list(range(b)) if whole else general
     ix = torch.as_tensor(sub_idx, device=dev)
     sub = x if len(sub_idx) == b else x[ix]
-    gx, gy = affine_grid_xy(theta if len(sub_idx) == b else theta[sub_idx], (h, w), x.dtype, dev)
-    warped = F.grid_sample(sub, torch.stack((gx, gy), -1), mode=mode, padding_mode=padding_mode, align_corners=False)
-    inside = (torch.maximum(gx.abs(), gy.abs()) <= 1).unsqueeze(1) if need_valid else None
+    th = theta if len(sub_idx) == b else theta[sub_idx]
+    inside = None
+    if need_valid:  # contiguous planes make the mask cheap; stacking them costs one copy
+        gx, gy = affine_grid_xy(th, (h, w), x.dtype, dev)
+        grid = torch.stack((gx, gy), -1)
+        inside = (torch.maximum(gx.abs(), gy.abs()) <= 1).unsqueeze(1)
+    else:
+        grid = affine_grid(th, (h, w), x.dtype, dev)
+    warped = F.grid_sample(sub, grid, mode=mode, padding_mode=padding_mode, align_corners=False)
     if whole:
         out, valid = warped, inside
     else:
@@ -259,9 +275,11 @@ def hue_matrix(shift: torch.Tensor) -> torch.Tensor:
 
     torchvision's adjust_hue shifts H in HSV, which is not linear; the YIQ rotation keeps luma
     and saturation and is the usual linear stand-in (as in kornia's and DALI's hue matrices).
+    The direction matches HSV's: a positive shift of 1/3 takes red towards green. In the (I, Q)
+    plane HSV hue runs clockwise, hence the minus sign.
     """
     t = torch.tensor(_RGB_TO_YIQ, dtype=shift.dtype)
-    ang = 2 * math.pi * shift
+    ang = -2 * math.pi * shift
     rot = eye(shift.shape[0], shift.dtype)
     rot[:, 1, 1], rot[:, 1, 2] = torch.cos(ang), -torch.sin(ang)
     rot[:, 2, 1], rot[:, 2, 2] = torch.sin(ang), torch.cos(ang)
@@ -288,51 +306,66 @@ def apply_colour(image: torch.Tensor, matrix: torch.Tensor, offset: torch.Tensor
 # --------------------------------------------------------------------------- occlusion
 
 
-def patch_pixels(
-    centres: torch.Tensor, count: torch.Tensor, size: tuple[int, int], patch: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The pixels of ``patch x patch`` squares around the first ``count[b]`` centres of each sample.
+def patch_pixels(centres: torch.Tensor, size: tuple[int, int], patch: int) -> torch.Tensor:
+    """Flat pixel indices (M, patch*patch) of the ``patch x patch`` square around each centre.
 
     Scatters the patch offsets of each centre instead of dilating a seed map with a max-pool
-    (which would touch every pixel ``patch**2`` times).
+    (which would touch every pixel ``patch**2`` times). Offsets that fall outside the image are
+    replaced by the centre itself (removed anyway), so no boolean compaction is needed.
 
     Args:
-        centres: (B,N) int64 flat pixel indices ``i*W + j``.
-        count: (B,) int64, how many of the N centres each sample uses.
+        centres: (M,) int64 flat pixel indices ``i*W + j``.
         size: (H, W).
         patch: odd side length.
-
-    Returns:
-        ``(sample, pixel)``: two (M,) int64 tensors, the sample index and flat pixel index of
-        every covered pixel (duplicates possible where patches overlap).
     """
     h, w = size
-    b, n = centres.shape
-    dev = centres.device
-    d = torch.arange(-(patch // 2), patch - patch // 2, device=dev)
+    d = torch.arange(-(patch // 2), patch - patch // 2, device=centres.device)
     ci, cj = centres // w, centres % w
-    row_ok = ((ci[..., None] + d) >= 0) & ((ci[..., None] + d) < h)  # (B,N,P): separable bounds
-    col_ok = ((cj[..., None] + d) >= 0) & ((cj[..., None] + d) < w)
-    used = (torch.arange(n, device=dev) < count.to(dev)[:, None])[..., None, None]
-    ok = used & row_ok[..., :, None] & col_ok[..., None, :]  # (B,N,P,P)
-    pixel = centres[..., None, None] + (d[:, None] * w + d)  # flat index of every patch pixel
-    sample = torch.arange(b, device=dev)[:, None, None, None].expand_as(pixel)[ok]
-    return sample, pixel[ok]
+    row_ok = ((ci[:, None] + d) >= 0) & ((ci[:, None] + d) < h)  # (M,P): separable bounds
+    col_ok = ((cj[:, None] + d) >= 0) & ((cj[:, None] + d) < w)
+    ok = (row_ok[:, :, None] & col_ok[:, None, :]).reshape(-1, patch * patch)
+    pixel = centres[:, None] + (d[:, None] * w + d).reshape(1, -1)
+    return torch.where(ok, pixel, centres[:, None])
 
 
-def patch_mask(centres: torch.Tensor, count: torch.Tensor, size: tuple[int, int], patch: int) -> torch.Tensor:
-    """:func:`patch_pixels` as a boolean mask (B,1,H,W)."""
+def patch_mask(sample: torch.Tensor, centres: torch.Tensor, batch: int, size: tuple[int, int], patch: int) -> torch.Tensor:
+    """:func:`patch_pixels` of centres (M,) belonging to samples ``sample`` (M,) as a mask (B,1,H,W)."""
     h, w = size
-    sample, pixel = patch_pixels(centres, count, size, patch)
-    mask = torch.zeros(centres.shape[0], h * w, dtype=torch.bool, device=centres.device)
-    mask[sample, pixel] = True
-    return mask.view(-1, 1, h, w)
+    mask = torch.zeros(batch, h * w, dtype=torch.bool, device=centres.device)
+    mask[sample[:, None], patch_pixels(centres, size, patch)] = True
+    return mask.view(batch, 1, h, w)
+
+
+_MIX1 = -4658895280553007687  # 0xbf58476d1ce4e5b9 as int64 (splitmix64 constants)
+_MIX2 = -7723592293110705685  # 0x94d049bb133111eb
+
+
+def hash_uniform(keys: torch.Tensor, seed: int) -> torch.Tensor:
+    """Uniform [0, 1) float32 values that depend only on (``seed``, each key): a splitmix64 mix.
+
+    Used where each element needs its own random number independent of how many other elements
+    there are (e.g. one per sparse point, keyed by its pixel), so samples stay independent.
+
+    Args:
+        keys: int64 tensor of any shape.
+        seed: int.
+    """
+    def shr(x: torch.Tensor, k: int) -> torch.Tensor:  # logical shift (torch's >> is arithmetic)
+        return (x >> k) & ((1 << (64 - k)) - 1)
+
+    z = keys.to(torch.int64) + (int(seed) * 0x9E3779B9 + 0x632BE5AB) % (1 << 61)
+    z = (z ^ shr(z, 30)) * _MIX1  # int64 multiply wraps: that is the mix
+    z = (z ^ shr(z, 27)) * _MIX2
+    z = z ^ shr(z, 31)
+    return shr(z, 40).to(torch.float32) / float(1 << 24)
 
 
 @dataclass(frozen=True)
 class Points:
-    """Sparse points of a (B,1,H,W) map: sample index, row, column (int64) and value, each (N,)."""
+    """Sparse points of a (B,1,H,W) map, each (N,): flat index in the map, sample, row, column
+    (int64) and value."""
 
+    flat: torch.Tensor
     b: torch.Tensor
     i: torch.Tensor
     j: torch.Tensor
@@ -341,9 +374,9 @@ class Points:
     @staticmethod
     def from_map(sparse: torch.Tensor) -> "Points":
         _, _, h, w = sparse.shape
-        flat = sparse.reshape(-1)
-        idx = flat.nonzero().squeeze(1)
-        return Points(idx // (h * w), (idx // w) % h, idx % w, flat[idx])
+        values = sparse.reshape(-1)
+        idx = values.nonzero().squeeze(1)
+        return Points(idx, idx // (h * w), (idx // w) % h, idx % w, values[idx])
 
 
 def scatter_points(
@@ -380,11 +413,10 @@ def scatter_points(
     inside = (xd >= 0) & (xd < w) & (yd >= 0) & (yd < h)
     if keep is not None:
         inside &= keep
-    sample = points.b[inside]
-    dest = sample * (h * w) + yd[inside].long() * w + xd[inside].long()  # coords >= 0: trunc == floor
-    z = points.z[inside]
-    if value_scale is not None:
-        z = z / value_scale.to(dev, z.dtype)[sample]
-    out = torch.zeros(b * c * h * w, dtype=points.z.dtype, device=dev)
+    # points that leave the view (or are removed) go to one extra dump slot: no compaction pass
+    dump = b * c * h * w
+    dest = torch.where(inside, points.b * (h * w) + yd.long() * w + xd.long(), dump)  # coords >= 0: trunc == floor
+    z = points.z if value_scale is None else points.z / value_scale.to(dev, points.z.dtype)[points.b]
+    out = torch.zeros(dump + 1, dtype=points.z.dtype, device=dev)
     out.scatter_reduce_(0, dest, z, reduce="amin", include_self=False)
-    return out.view(b, c, h, w)
+    return out[:dump].view(b, c, h, w)

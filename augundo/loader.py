@@ -5,7 +5,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 
 import torch
 
-from .pipeline import Pipeline
+from .pipeline import Pipeline, make_generator
 from .record import Record
 
 
@@ -61,11 +61,7 @@ class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
             raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
         self.loader, self.pipe, self.keys = loader, pipe, tuple(keys) if keys is not None else None
         self.device = torch.device(device) if device is not None else None
-        if generator is None or isinstance(generator, int):
-            import secrets
-
-            generator = torch.Generator().manual_seed(secrets.randbits(62) if generator is None else generator)
-        self.generator = generator
+        self.generator = make_generator(generator)  # one stream for the whole iteration
 
     def __len__(self) -> int:
         return len(self.loader)  # type: ignore[arg-type]

@@ -31,7 +31,8 @@ from .transforms import (
 _PADDINGS = ("zeros", "border", "reflection")
 
 
-def _generator(generator: torch.Generator | int | None) -> torch.Generator:
+def make_generator(generator: torch.Generator | int | None) -> torch.Generator:
+    """A CPU generator from a generator (returned as is), an int seed, or None (fresh entropy)."""
     if isinstance(generator, torch.Generator):
         if generator.device.type != "cpu":
             raise ValueError("generator must be a CPU torch.Generator (parameters are drawn on the CPU)")
@@ -40,6 +41,8 @@ def _generator(generator: torch.Generator | int | None) -> torch.Generator:
         generator = secrets.randbits(62)  # fresh entropy, no global RNG state touched
     if isinstance(generator, bool) or not isinstance(generator, int):
         raise TypeError(f"generator must be a torch.Generator, an int seed or None, got {type(generator).__name__}")
+    if not 0 <= generator < 2**63:
+        raise ValueError(f"generator seed must be in [0, 2**63), got {generator}")
     return torch.Generator().manual_seed(generator)
 
 
@@ -87,6 +90,11 @@ class Pipeline:
         return len(self.transforms)
 
     @property
+    def options(self) -> dict:
+        """The options that shape the output, as stored in each record."""
+        return {"image_padding": self.image_padding, "scale_depth": self.scale_depth}
+
+    @property
     def codes(self) -> list[str]:
         return [t.code for t in self.transforms]
 
@@ -107,7 +115,7 @@ class Pipeline:
             ``(out, record)``: a new dict with the same keys and shapes, and the :class:`Record`.
         """
         b, h, w = check_batch(batch)
-        g = _generator(generator)
+        g = make_generator(generator)
         params = [t.sample(b, g) for t in self.transforms]
         return self._apply(batch, params, (h, w))
 
@@ -119,6 +127,11 @@ class Pipeline:
         names = [type(t).__name__ for t in self.transforms]
         if [op.name for op in record.ops] != names:
             raise ValueError(f"record was made by transforms {[op.name for op in record.ops]}, not {names}")
+        mine = [t.settings() for t in self.transforms]
+        if [op.settings for op in record.ops] != mine or record.options != self.options:
+            raise ValueError(f"record was made by a pipeline configured differently: settings "
+                             f"{[op.settings for op in record.ops]}, options {record.options}; this one has {mine}, "
+                             f"{self.options}")
         if record.batch_size != b or record.size != (h, w):
             raise ValueError(
                 f"batch is {b}x{h}x{w} but the record is for {record.batch_size}x{record.size[0]}x{record.size[1]}"
@@ -135,9 +148,11 @@ class Pipeline:
         for t, p in zip(self.transforms, params):
             if isinstance(t, GeometricTransform):
                 matrix = t.matrix(p, size) @ matrix
-        groups = Fn.ExactGroups.from_matrix(matrix, size)
-        theta_inv = torch.linalg.inv(Fn.normalise_matrix(matrix, size))  # augmented -> original
-        zoom = torch.linalg.det(matrix[:, :2, :2]).abs().sqrt() if self.scale_depth else None
+        ops = tuple(OpRecord(type(t).__name__, t.code, p, t.settings()) for t, p in zip(self.transforms, params))
+        record = Record(size, matrix, ops, self.options)
+        groups = record._groups  # noqa: SLF001 - computed once, shared with the undo
+        theta_inv = torch.linalg.inv(record._theta)  # noqa: SLF001 - augmented -> original
+        zoom = record.zoom if self.scale_depth else None
 
         out = dict(batch)
         image = self._photometric(batch["image"], params)
@@ -149,8 +164,7 @@ class Pipeline:
             out["sparse_depth"] = self._sparse(batch["sparse_depth"], params, matrix, theta_inv, groups, zoom)
         if "intrinsics" in batch:
             out["intrinsics"] = Fn.intrinsics_after(matrix, batch["intrinsics"])
-        ops = tuple(OpRecord(type(t).__name__, t.code, p) for t, p in zip(self.transforms, params))
-        return out, Record(size, matrix, ops)
+        return out, record
 
     def _photometric(self, image: torch.Tensor, params: list[Params]) -> torch.Tensor:
         """Colour ops fused per run of consecutive affine ops; pixel ops where they stand."""
@@ -199,6 +213,6 @@ class Pipeline:
         points = Fn.Points.from_map(sparse)
         keep = None
         for t, p in removals:
-            k = t.keep(points.b, p)
+            k = t.keep(points, p)
             keep = k if keep is None else keep & k
         return Fn.scatter_points(points, matrix, tuple(sparse.shape), zoom, keep)

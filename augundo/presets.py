@@ -74,7 +74,10 @@ def preset(name: str, disable: Iterable[str] = (), **pipeline_options) -> Pipeli
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     if isinstance(disable, str):
         disable = [c for c in disable.replace(",", " ").split() if c]
-    off = {str(c).upper() for c in disable}
+    try:
+        off = {c.upper() for c in disable}
+    except (TypeError, AttributeError):
+        raise TypeError(f"disable must be an iterable of code strings like ['ROT', 'RZU'], got {disable!r}") from None
     unknown = off - CODES
     if unknown:
         raise ValueError(f"unknown augmentation code(s) {sorted(unknown)} in disable; known codes: {sorted(CODES)}")

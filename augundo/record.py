@@ -16,11 +16,13 @@ from . import functional as Fn
 
 @dataclass(frozen=True)
 class OpRecord:
-    """One transform's drawn parameters: its class name, code and per-sample tensors (CPU)."""
+    """One transform's drawn parameters: its class name, code, per-sample tensors (CPU) and the
+    fixed settings that shaped its output (e.g. PatchRemoval's patch size)."""
 
     name: str
     code: str
     params: dict[str, torch.Tensor]
+    settings: dict[str, Any] = field(default_factory=dict)
 
 
 def _tensor_to_json(t: torch.Tensor) -> dict[str, Any]:
@@ -39,6 +41,7 @@ class Record:
     Attributes:
         size: (H, W) of the original and of the augmented images (they are equal).
         ops: one :class:`OpRecord` per transform of the pipeline, in order.
+        options: the pipeline options that shaped the output (``image_padding``, ``scale_depth``).
 
     Use :attr:`matrix` for the (B,3,3) map of continuous pixel coordinates
     (original -> augmented); see :mod:`augundo.functional` for the convention.
@@ -47,6 +50,7 @@ class Record:
     size: tuple[int, int]
     _matrix: torch.Tensor = field(repr=False)
     ops: tuple[OpRecord, ...] = ()
+    options: dict[str, Any] = field(default_factory=dict)
     _theta: torch.Tensor = field(init=False, repr=False, compare=False)
     _groups: Fn.ExactGroups = field(init=False, repr=False, compare=False)
 
@@ -128,9 +132,11 @@ class Record:
             "size": list(self.size),
             "matrix": _tensor_to_json(self._matrix),
             "ops": [
-                {"name": op.name, "code": op.code, "params": {k: _tensor_to_json(v) for k, v in op.params.items()}}
+                {"name": op.name, "code": op.code, "settings": dict(op.settings),
+                 "params": {k: _tensor_to_json(v) for k, v in op.params.items()}}
                 for op in self.ops
             ],
+            "options": dict(self.options),
         }
 
     @staticmethod
@@ -139,10 +145,11 @@ class Record:
         if not isinstance(d, dict) or d.get("version") != 1:
             raise ValueError("record dict must come from Record.to_dict() (version 1)")
         ops = tuple(
-            OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()})
+            OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
+                     dict(o.get("settings", {})))
             for o in d["ops"]
         )
-        return Record(tuple(d["size"]), _tensor_from_json(d["matrix"]), ops)
+        return Record(tuple(d["size"]), _tensor_from_json(d["matrix"]), ops, dict(d.get("options", {})))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Record):

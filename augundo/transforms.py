@@ -81,6 +81,10 @@ class Transform:
             params["seed"] = _seed(generator)
         return params
 
+    def settings(self) -> dict:
+        """Fixed settings that change what ``apply`` does (beyond the drawn parameters)."""
+        return {}
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.param}={self.range}, p={self.p})"
 
@@ -209,20 +213,27 @@ class PatchRemoval(ImageTransform):
         self.size = size
 
     def pixels(self, params: Params, shape: torch.Size, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-        """The removed pixels as ``(sample, flat pixel)`` index tensors (see functional.patch_pixels)."""
+        """The removed pixels: ``(sample (M,1), flat pixel (M,P*P))`` index tensors.
+
+        Each sample draws exactly ``round(density * H * W)`` centres (uniform, with replacement).
+        """
         b, _, h, w = shape
         count = (params["density"] * (h * w)).round().long()
         gen = device_generator(params["seed"], device)
-        centres = torch.randint(0, h * w, (b, int(count.max())), generator=gen, device=device)
-        return Fn.patch_pixels(centres, count, (h, w), self.size)
+        centres = torch.randint(0, h * w, (int(count.sum()),), generator=gen, device=device)
+        sample = torch.repeat_interleave(torch.arange(b, device=device), count.to(device))
+        return sample[:, None], Fn.patch_pixels(centres, (h, w), self.size)
 
     def apply(self, image, params, inplace=False):
-        out = image if inplace else image.clone()
+        out = image if inplace and image.is_contiguous() else image.clone(memory_format=torch.contiguous_format)
         if bool(params["applied"].any()):
             b, c, h, w = out.shape
             sample, pixel = self.pixels(params, out.shape, out.device)
             out.view(b, c, h * w).permute(0, 2, 1)[sample, pixel] = 0.0  # touches only the patches
         return out
+
+    def settings(self) -> dict:
+        return {"size": self.size}
 
     def __repr__(self) -> str:
         return f"PatchRemoval(density={self.range}, size={self.size}, p={self.p})"
@@ -231,23 +242,26 @@ class PatchRemoval(ImageTransform):
 class PointTransform(Transform):
     """An op on the sparse points: returns which points to keep."""
 
-    def keep(self, sample_index: torch.Tensor, params: Params) -> torch.Tensor:
-        """``sample_index`` (N,) int64 of each point -> (N,) bool, True to keep it."""
+    def keep(self, points: Fn.Points, params: Params) -> torch.Tensor:
+        """(N,) bool over the points, True to keep the point."""
         raise NotImplementedError
 
 
 class PointRemoval(PointTransform):
-    """Drop a per-sample ``rate`` fraction of the sparse depth points (RMP)."""
+    """Drop a per-sample ``rate`` fraction of the sparse depth points (RMP).
+
+    Each point's draw is a hash of (seed, its sample and pixel), so which points of a sample are
+    dropped does not depend on the other samples' points.
+    """
 
     code, param, identity, seeded = "RMP", "rate", 0.0, True
 
     def __init__(self, rate: tuple[float, float] = (0.6, 0.7), p: float = 0.5) -> None:
         super().__init__(_check_range("rate", rate, 0.0, 1.0), p)
 
-    def keep(self, sample_index, params):
-        dev = sample_index.device
-        u = torch.rand(sample_index.shape, generator=device_generator(params["seed"], dev), device=dev)
-        return u >= params["rate"].to(dev, u.dtype)[sample_index]
+    def keep(self, points, params):
+        u = Fn.hash_uniform(points.flat, int(params["seed"].item()))
+        return u >= params["rate"].to(u.device, u.dtype)[points.b]
 
 
 # --------------------------------------------------------------------------- geometric

@@ -1,0 +1,550 @@
+"""Each transform against a reference written here (or kornia), p semantics, presets, hygiene."""
+from __future__ import annotations
+
+import math
+
+import kornia.color as kc
+import kornia.enhance as ke
+import pytest
+import torch
+import torch.nn.functional as F
+
+import augundo
+from augundo import (
+    Brightness,
+    Contrast,
+    Gamma,
+    GaussianNoise,
+    HorizontalFlip,
+    Hue,
+    PatchRemoval,
+    PointRemoval,
+    ResizeDown,
+    ResizeUp,
+    Rotate,
+    Saturation,
+    Translate,
+    VerticalFlip,
+)
+
+B, H, W = 4, 64, 224
+LUMA = torch.tensor([0.299, 0.587, 0.114])
+
+
+def gray(x: torch.Tensor) -> torch.Tensor:
+    return (x * LUMA.to(x)[None, :, None, None]).sum(1, keepdim=True)
+
+
+def make_batch(seed: int = 0, b: int = B, low: float = 0.0, high: float = 1.0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    # a smooth-ish colourful image: low-frequency colour fields plus a little texture
+    base = F.interpolate(torch.rand(b, 3, H // 8, W // 8, generator=g), size=(H, W), mode="bilinear", align_corners=False)
+    image = low + (high - low) * (0.85 * base + 0.15 * torch.rand(b, 3, H, W, generator=g))
+    depth = 1.0 + 30.0 * torch.rand(b, 1, H, W, generator=g)
+    sparse = torch.where(torch.rand(b, 1, H, W, generator=g) < 0.05, depth, torch.zeros(()))
+    k = torch.tensor([[200.0, 0.0, W / 2 - 0.5], [0.0, 200.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).repeat(b, 1, 1)
+    return {"image": image, "sparse_depth": sparse, "depth": depth, "intrinsics": k}
+
+
+def one(transform, batch, seed=0):
+    out, record = augundo.Pipeline([transform])(batch, generator=seed)
+    return out, record, record.ops[0].params
+
+
+# --------------------------------------------------------------------------- photometric references
+
+
+def test_brightness_reference_and_kornia() -> None:
+    batch = make_batch()
+    out, _, params = one(Brightness((0.5, 1.5), p=1.0), batch)
+    f = params["factor"].float()
+    assert bool(params["applied"].all()) and len(set(f.tolist())) == B
+    ref = (batch["image"] * f[:, None, None, None]).clamp(0, 1)
+    assert torch.allclose(out["image"], ref, atol=1e-6)
+    # kornia's adjust_contrast is the multiplicative one (its adjust_brightness adds)
+    assert torch.allclose(out["image"], ke.adjust_contrast(batch["image"], f), atol=1e-6)
+
+
+def test_contrast_reference_and_kornia() -> None:
+    batch = make_batch()
+    out, _, params = one(Contrast((0.5, 1.5), p=1.0), batch)
+    c = params["factor"].float()[:, None, None, None]
+    x = batch["image"]
+    ref = (c * x + (1 - c) * gray(x).mean(dim=(2, 3), keepdim=True)).clamp(0, 1)
+    assert torch.allclose(out["image"], ref, atol=1e-5)
+    assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()), atol=1e-5)
+
+
+def test_saturation_reference_and_kornia() -> None:
+    batch = make_batch()
+    out, _, params = one(Saturation((0.0, 2.0), p=1.0), batch)
+    s = params["factor"].float()[:, None, None, None]
+    x = batch["image"]
+    ref = (s * x + (1 - s) * gray(x)).clamp(0, 1)
+    assert torch.allclose(out["image"], ref, atol=1e-5)
+    assert torch.allclose(out["image"], ke.adjust_saturation_with_gray_subtraction(x, params["factor"].float()),
+                          atol=1e-5)
+    grey, _, _ = one(Saturation((0.0, 0.0), p=1.0), batch)  # factor 0 gives the luma in all channels
+    assert torch.allclose(grey["image"], gray(x).expand_as(x), atol=1e-5)
+
+
+def test_gamma_reference_and_kornia() -> None:
+    batch = make_batch()
+    out, _, params = one(Gamma((0.5, 2.0), p=1.0), batch)
+    gm = params["gamma"].float()
+    ref = batch["image"].clamp(0, 1) ** gm[:, None, None, None]
+    assert torch.allclose(out["image"], ref, atol=1e-6)
+    assert torch.allclose(out["image"], ke.adjust_gamma(batch["image"], gm), atol=1e-6)
+
+
+def _hsv_hue_change(before: torch.Tensor, after: torch.Tensor) -> torch.Tensor:
+    """Change of HSV hue in fractions of the circle, wrapped to [-1/2, 1/2)."""
+    d = kc.rgb_to_hsv(after)[:, 0] - kc.rgb_to_hsv(before)[:, 0]
+    return torch.remainder(d + math.pi, 2 * math.pi) / (2 * math.pi) - 0.5
+
+
+def _mid_colours() -> torch.Tensor:
+    """Moderately saturated colours that no hue rotation pushes out of [0, 1] (so nothing clamps)."""
+    return make_batch(low=0.35, high=0.65)["image"]
+
+
+def test_hue_zero_identity_and_luma_preserved() -> None:
+    x = _mid_colours()
+    out, _, _ = one(Hue((0.0, 0.0), p=1.0), {"image": x})
+    assert torch.allclose(out["image"], x, atol=1e-6)
+    for shift in (1 / 3, -0.2, 0.5):
+        out, _, _ = one(Hue((shift, shift), p=1.0), {"image": x})
+        y = out["image"]
+        assert 0.0 < float(y.min()) and float(y.max()) < 1.0  # nothing clamped: the luma must be kept exactly
+        assert torch.allclose(gray(y), gray(x), atol=1e-5), "hue must keep the luma (Y) unchanged"
+        assert (y - x).abs().max() > 0.05  # and it did change the colour
+        # the HSV hue moves by about |shift| of the circle (YIQ is a linear stand-in for HSV)
+        change = _hsv_hue_change(x, y).abs()
+        assert abs(float(change.median()) - abs(shift)) < 0.06
+
+
+def test_hue_direction_matches_hsv_convention() -> None:
+    x = _mid_colours()
+    for shift in (0.1, 1 / 3, -0.1):
+        out, _, _ = one(Hue((shift, shift), p=1.0), {"image": x})
+        change = _hsv_hue_change(x, out["image"])
+        assert abs(float(change.median()) - shift) < 0.05, f"shift {shift}: hue moved {float(change.median()):.3f}"
+    # pure-ish red shifted by a third of the circle becomes green-ish (R -> G -> B order)
+    red = torch.tensor([0.7, 0.3, 0.3]).view(1, 3, 1, 1).expand(1, 3, 4, 4).contiguous()
+    out, _, _ = one(Hue((1 / 3, 1 / 3), p=1.0), {"image": red})
+    assert int(out["image"][0, :, 0, 0].argmax()) == 1
+
+
+def test_hue_round_trips_compose_exactly_when_fused() -> None:
+    """Three 1/3 shifts (or +a then -a) fuse into one matrix: the identity, with no clamping between."""
+    x = _mid_colours()
+    out, _ = augundo.Pipeline([Hue((1 / 3, 1 / 3), p=1.0)] * 3)(dict(image=x), generator=0)
+    assert torch.allclose(out["image"], x, atol=1e-5)
+    out, _ = augundo.Pipeline([Hue((0.27, 0.27), p=1.0), Hue((-0.27, -0.27), p=1.0)])(dict(image=x), generator=0)
+    assert torch.allclose(out["image"], x, atol=1e-5)
+
+
+def test_colour_ops_clamp_once_after_fusion() -> None:
+    """Brightness x2 then x0.5 fused is the identity; applied one after the other with a clamp in
+    between it is not (values above 0.5 saturate). The library fuses, so it must be the identity."""
+    batch = make_batch()
+    x = batch["image"]
+    out, _ = augundo.Pipeline([Brightness((2.0, 2.0), p=1.0), Brightness((0.5, 0.5), p=1.0)])(batch, generator=0)
+    assert torch.allclose(out["image"], x, atol=1e-6)
+    assert float(x.max()) > 0.6  # the sequential clamped version would differ
+    out, _ = augundo.Pipeline([Contrast((1.8, 1.8), p=1.0), Brightness((1.4, 1.4), p=1.0)])(batch, generator=0)
+    y = out["image"]
+    assert float(y.min()) == 0.0 and float(y.max()) == 1.0  # clamped to [0, 1]
+    mean = gray(x).mean(dim=(2, 3), keepdim=True)
+    assert torch.allclose(y, (1.4 * (1.8 * x - 0.8 * mean)).clamp(0, 1), atol=1e-5)
+
+
+def test_fused_colour_chain_equals_sequential() -> None:
+    """BRI, CON, SAT, HUE with per-sample values fused == the four applied one by one (in range)."""
+    x = _mid_colours()
+    ranges = [(0.8, 1.2), (0.7, 1.3), (0.6, 1.4), (-0.1, 0.1)]
+    classes = [Brightness, Contrast, Saturation, Hue]
+    pipe = augundo.Pipeline([c(r, p=1.0) for c, r in zip(classes, ranges)])
+    out, record = pipe({"image": x}, generator=9)
+    for b in range(B):
+        y = x[b:b + 1]
+        for cls, op in zip(classes, record.ops):
+            v = float(op.params[cls.param][b])
+            y, _ = augundo.Pipeline([cls((v, v), p=1.0)])({"image": y}, generator=0)
+            y = y["image"]
+            assert 0.0 < float(y.min()) and float(y.max()) < 1.0  # no intermediate clamping happened
+        assert torch.allclose(out["image"][b:b + 1], y, atol=1e-5), f"sample {b}"
+
+
+def test_pixel_op_between_colour_ops_splits_the_fusion() -> None:
+    """BRI, GAM, CON: contrast must use the mean luma of the gamma-corrected image."""
+    batch = make_batch(low=0.1, high=0.6)
+    x = batch["image"]
+    pipe = augundo.Pipeline([Brightness((1.3, 1.3), p=1.0), Gamma((2.0, 2.0), p=1.0), Contrast((0.5, 0.5), p=1.0)])
+    out, _ = pipe(batch, generator=0)
+    y = (1.3 * x).clamp(0, 1) ** 2.0
+    ref = (0.5 * y + 0.5 * gray(y).mean(dim=(2, 3), keepdim=True)).clamp(0, 1)
+    assert torch.allclose(out["image"], ref, atol=1e-5)
+
+
+def test_contrast_after_pixel_op_uses_the_new_mean() -> None:
+    """CON, GAM, CON: the second contrast needs the mean luma of the gamma-corrected image."""
+    batch = make_batch(low=0.1, high=0.6)
+    x = batch["image"]
+    pipe = augundo.Pipeline([Contrast((1.2, 1.2), p=1.0), Gamma((2.5, 2.5), p=1.0), Contrast((0.5, 0.5), p=1.0)])
+    out, _ = pipe(batch, generator=0)
+    y = (1.2 * x - 0.2 * gray(x).mean(dim=(2, 3), keepdim=True)).clamp(0, 1) ** 2.5
+    ref = (0.5 * y + 0.5 * gray(y).mean(dim=(2, 3), keepdim=True)).clamp(0, 1)
+    assert torch.allclose(out["image"], ref, atol=1e-5)
+
+
+def test_gaussian_noise_statistics() -> None:
+    b = 8
+    x = torch.full((b, 3, H, W), 0.5)
+    out, _, params = one(GaussianNoise((0.02, 0.08), p=1.0), {"image": x}, seed=3)
+    n = out["image"] - x
+    std = params["std"].float()
+    assert len(set(std.tolist())) == b
+    got = n.flatten(1).std(dim=1)
+    assert torch.allclose(got, std, rtol=0.03)
+    assert bool((n.flatten(1).mean(dim=1).abs() < 4 * std / math.sqrt(3 * H * W)).all())
+    # independent noise per sample and per channel
+    z = n / std[:, None, None, None]
+    assert abs(float((z[0] * z[1]).mean())) < 0.02 and abs(float((z[0, 0] * z[0, 1]).mean())) < 0.03
+    # clamped to [0, 1] near black
+    out, _, _ = one(GaussianNoise((0.1, 0.1), p=1.0), {"image": torch.full((2, 3, H, W), 0.01)})
+    assert float(out["image"].min()) == 0.0 and float(out["image"].max()) <= 1.0
+
+
+@pytest.mark.parametrize("size,density", [(5, 0.004), (3, 0.01), (5, 0.001)])
+def test_patch_removal_area_and_shape(size: int, density: float) -> None:
+    batch = make_batch(low=0.1, high=1.0)  # no pixel is 0 before removal
+    x = batch["image"]
+    out, _, params = one(PatchRemoval((density, density), size=size, p=1.0), batch, seed=1)
+    y = out["image"]
+    removed = (y == 0).all(dim=1)  # (B,H,W)
+    changed = (y != x).any(dim=1)
+    assert torch.equal(removed, changed), "only whole pixels are zeroed, nothing else changes"
+    assert torch.equal(y[~changed.unsqueeze(1).expand_as(y)], x[~changed.unsqueeze(1).expand_as(x)])
+    for key in ("sparse_depth", "depth", "intrinsics"):
+        assert torch.equal(out[key], batch[key])
+    frac = removed.float().mean(dim=(1, 2))
+    nominal = density * size * size
+    expected = 1 - math.exp(-nominal)  # uniform centres with overlaps (and a little lost at the border)
+    assert bool((frac <= nominal + 1e-9).all()), "never more than density * size^2"
+    assert bool((frac > 0.8 * expected).all()) and bool((frac < 1.1 * expected).all()), frac
+    # the removed set is a union of size x size squares (outside the image counts as removed)
+    m = F.pad(removed.float()[:, None], (size,) * 4, value=1.0)
+    opened = F.max_pool2d(-F.max_pool2d(-m, size, 1, size // 2), size, 1, size // 2)
+    assert torch.equal(opened, m), "removed pixels do not form size x size patches"
+    # smaller squares could not explain it: opening with size + 2 loses pixels
+    opened_big = F.max_pool2d(-F.max_pool2d(-m, size + 2, 1, size // 2 + 1), size + 2, 1, size // 2 + 1)
+    assert not torch.equal(opened_big, m)
+
+
+def test_patch_removal_per_sample_density_and_p() -> None:
+    batch = make_batch(b=8, low=0.1)
+    out, _, params = one(PatchRemoval((0.001, 0.008), p=0.5), batch, seed=4)
+    applied = params["applied"]
+    assert 0 < int(applied.sum()) < 8
+    frac = (out["image"] == 0).all(dim=1).float().mean(dim=(1, 2))
+    for b in range(8):
+        if not applied[b]:
+            assert torch.equal(out["image"][b], batch["image"][b])
+        else:
+            assert float(frac[b]) <= 25 * float(params["density"][b]) + 1e-9
+            assert float(frac[b]) > 0.8 * (1 - math.exp(-25 * float(params["density"][b])))
+
+
+def test_point_removal_rate() -> None:
+    batch = make_batch(b=B)
+    sp = batch["sparse_depth"]
+    out, _, params = one(PointRemoval((0.6, 0.6), p=1.0), batch, seed=2)
+    o = out["sparse_depth"]
+    kept = (o > 0).flatten(1).sum(1).float() / (sp > 0).flatten(1).sum(1).float()
+    assert bool(((kept - 0.4).abs() < 0.05).all()), kept
+    assert torch.equal(o[o > 0], sp[o > 0]), "kept points keep their place and value"
+    assert torch.equal(out["image"], batch["image"]) and torch.equal(out["depth"], batch["depth"])
+    out, _, params = one(PointRemoval((0.0, 1.0), p=1.0), batch, seed=5)
+    rate = params["rate"]
+    kept = (out["sparse_depth"] > 0).flatten(1).sum(1).float() / (sp > 0).flatten(1).sum(1).float()
+    assert torch.allclose(kept.double(), 1 - rate, atol=0.05)
+
+
+# --------------------------------------------------------------------------- p and codes
+
+
+ALL_TRANSFORMS = {
+    "Brightness": lambda p: Brightness((0.5, 1.5), p=p),
+    "Contrast": lambda p: Contrast((0.5, 1.5), p=p),
+    "Saturation": lambda p: Saturation((0.5, 1.5), p=p),
+    "Hue": lambda p: Hue((-0.1, 0.1), p=p),
+    "Gamma": lambda p: Gamma((0.7, 1.3), p=p),
+    "GaussianNoise": lambda p: GaussianNoise((0.01, 0.05), p=p),
+    "PatchRemoval": lambda p: PatchRemoval((0.002, 0.005), p=p),
+    "PointRemoval": lambda p: PointRemoval((0.6, 0.7), p=p),
+    "HorizontalFlip": lambda p: HorizontalFlip(p=p),
+    "VerticalFlip": lambda p: VerticalFlip(p=p),
+    "Translate": lambda p: Translate(0.2, p=p),
+    "Rotate": lambda p: Rotate((-20.0, 20.0), p=p),
+    "ResizeDown": lambda p: ResizeDown((0.6, 0.9), p=p),
+    "ResizeUp": lambda p: ResizeUp((1.1, 1.4), p=p),
+}
+EXPECTED_CODES = {
+    "Brightness": "BRI", "Contrast": "CON", "Saturation": "SAT", "Hue": "HUE", "Gamma": "GAM",
+    "GaussianNoise": "NOI", "PatchRemoval": "RMI", "PointRemoval": "RMP", "HorizontalFlip": "FLP",
+    "VerticalFlip": "FLP", "Translate": "TRN", "Rotate": "ROT", "ResizeDown": "RZD", "ResizeUp": "RZU",
+}
+
+
+def test_every_code() -> None:
+    for name, make in ALL_TRANSFORMS.items():
+        t = make(0.5)
+        assert type(t).__name__ == name and t.code == EXPECTED_CODES[name]
+        assert getattr(augundo, name) is type(t)
+    assert set(augundo.CODES) == set(EXPECTED_CODES.values())
+
+
+@pytest.mark.parametrize("name", list(ALL_TRANSFORMS))
+def test_p0_identity_p1_always(name: str) -> None:
+    batch = make_batch()
+    out, record = augundo.Pipeline([ALL_TRANSFORMS[name](0.0)])(batch, generator=0)
+    assert not bool(record.ops[0].params["applied"].any())
+    for key in batch:
+        assert torch.equal(out[key], batch[key]), key
+    assert torch.equal(record.matrix, torch.eye(3, dtype=torch.float64).expand(B, 3, 3))
+    out, record = augundo.Pipeline([ALL_TRANSFORMS[name](1.0)])(batch, generator=0)
+    assert bool(record.ops[0].params["applied"].all())
+    key = "sparse_depth" if name == "PointRemoval" else "image"
+    for b in range(B):
+        assert not torch.equal(out[key][b], batch[key][b]), f"sample {b} not augmented"
+    assert record.ops[0].code == EXPECTED_CODES[name] and record.ops[0].name == name
+
+
+@pytest.mark.parametrize("name", list(ALL_TRANSFORMS))
+def test_p_half_applies_to_about_half(name: str) -> None:
+    t = ALL_TRANSFORMS[name](0.5)
+    params = t.sample(2000, torch.Generator().manual_seed(0))
+    applied = params["applied"]
+    assert applied.shape == (2000,) and applied.dtype == torch.bool
+    assert 0.45 < float(applied.double().mean()) < 0.55
+    for key, value in params.items():  # per-sample tensors, not Python loops or scalars
+        if key != "seed":
+            assert value.shape[0] == 2000, key
+    t = ALL_TRANSFORMS[name](0.2)
+    assert 0.16 < float(t.sample(2000, torch.Generator().manual_seed(1))["applied"].double().mean()) < 0.24
+
+
+def test_sampled_values_cover_the_range_and_identity_where_not_applied() -> None:
+    g = torch.Generator().manual_seed(0)
+    t = Rotate((-20.0, 10.0), p=0.5)
+    params = t.sample(4000, g)
+    a, applied = params["angle"], params["applied"]
+    assert float(a[applied].min()) >= -20.0 and float(a[applied].max()) <= 10.0
+    assert float(a[applied].min()) < -19.0 and float(a[applied].max()) > 9.0
+    assert bool((a[~applied] == 0).all())
+    t = ResizeUp((1.1, 1.4), p=0.5)
+    s = t.sample(4000, g)
+    assert bool((s["scale"][~s["applied"]] == 1).all()) and float(s["scale"][s["applied"]].min()) >= 1.1
+
+
+# --------------------------------------------------------------------------- presets
+
+
+EXPECTED_PRESETS = {
+    "kitti-mono": ["BRI", "CON", "SAT", "HUE", "FLP", "TRN", "ROT"],
+    "void-mono": ["BRI", "CON", "SAT", "HUE", "FLP", "ROT", "RZD"],
+    "kitti-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "TRN", "RZD", "RZU", "ROT"],
+    "void-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "FLP", "TRN", "ROT", "RZD", "RZU"],
+    "standard": ["BRI", "CON", "SAT", "HUE", "FLP"],
+}
+
+
+@pytest.mark.parametrize("name", list(EXPECTED_PRESETS))
+def test_preset_contents(name: str) -> None:
+    pipe = augundo.preset(name)
+    assert isinstance(pipe, augundo.Pipeline)
+    assert pipe.codes == EXPECTED_PRESETS[name]
+    assert all(t.p == 0.5 for t in pipe.transforms)  # "all augmentations are applied with a 50% probability"
+    by_code = {t.code: t for t in pipe.transforms}
+    for code in ("BRI", "CON", "SAT"):
+        assert by_code[code].range == (0.5, 1.5)
+    assert by_code["HUE"].range == (-0.1, 0.1)
+    assert name in augundo.PRESETS
+    flips = [type(t).__name__ for t in pipe.transforms if t.code == "FLP"]
+    assert ("VerticalFlip" in flips) == (name == "void-completion")  # vertical flips hurt on KITTI
+
+
+def test_preset_ranges_follow_the_supplement() -> None:
+    def rng(name, code):
+        return [t for t in augundo.preset(name).transforms if t.code == code][0]
+    assert rng("kitti-mono", "ROT").range == (-30.0, 30.0) and rng("kitti-mono", "TRN").fraction == 0.3
+    assert rng("void-mono", "ROT").range == (-10.0, 10.0) and rng("void-mono", "RZD").range == (0.8, 1.0)
+    assert rng("kitti-completion", "ROT").range == (-20.0, 20.0)
+    assert rng("kitti-completion", "RZD").range == (0.8, 1.0) and rng("kitti-completion", "RZU").range == (1.0, 1.2)
+    assert rng("void-completion", "ROT").range == (-25.0, 25.0)
+    assert rng("void-completion", "RZD").range == (0.6, 1.0) and rng("void-completion", "RZU").range == (1.0, 1.1)
+    for name in ("kitti-completion", "void-completion"):
+        assert rng(name, "RMI").range == (0.001, 0.005) and rng(name, "RMI").size == 5
+        assert rng(name, "RMP").range == (0.6, 0.7)
+        assert rng(name, "TRN").fraction == 0.1
+
+
+def test_preset_disable() -> None:
+    pipe = augundo.preset("void-completion", disable=["FLP"])
+    assert "FLP" not in pipe.codes
+    assert not any(isinstance(t, (HorizontalFlip, VerticalFlip)) for t in pipe.transforms)
+    assert pipe.codes == [c for c in EXPECTED_PRESETS["void-completion"] if c != "FLP"]
+    pipe = augundo.preset("kitti-completion", disable=["ROT", "RMP", "BRI"])
+    assert pipe.codes == ["CON", "SAT", "HUE", "RMI", "FLP", "TRN", "RZD", "RZU"]
+    assert augundo.preset("standard", disable=[]).codes == EXPECTED_PRESETS["standard"]
+    # disabling everything leaves an identity pipeline
+    pipe = augundo.preset("standard", disable=["BRI", "CON", "SAT", "HUE", "FLP"])
+    assert len(pipe) == 0
+    batch = make_batch()
+    out, record = pipe(batch, generator=0)
+    assert all(torch.equal(out[k], batch[k]) for k in batch)
+    # disabling a code the preset doesn't use is fine (e.g. RZU in kitti-mono)
+    assert augundo.preset("kitti-mono", disable=["RZU", "NOI"]).codes == EXPECTED_PRESETS["kitti-mono"]
+    with pytest.raises(ValueError, match="XYZ"):
+        augundo.preset("kitti-mono", disable=["XYZ"])
+    # each call builds fresh transforms
+    assert augundo.preset("standard").transforms[0] is not augundo.preset("standard").transforms[0]
+
+
+# --------------------------------------------------------------------------- hygiene
+
+
+def _everything(first: str | None = None) -> augundo.Pipeline:
+    ts = [Brightness((0.5, 1.5), p=1.0), Contrast((0.5, 1.5), p=1.0), Saturation((0.5, 1.5), p=1.0),
+          Hue((-0.1, 0.1), p=1.0), Gamma((0.7, 1.3), p=1.0), GaussianNoise((0.01, 0.05), p=1.0),
+          PatchRemoval((0.002, 0.005), p=1.0), PointRemoval((0.6, 0.7), p=1.0), HorizontalFlip(p=0.5),
+          VerticalFlip(p=0.5), Translate(0.1, p=1.0), Rotate(p=1.0), ResizeDown(p=0.5), ResizeUp(p=0.5)]
+    if first is not None:
+        ts = [ALL_TRANSFORMS[first](1.0)] + ts
+    return augundo.Pipeline(ts)
+
+
+@pytest.mark.parametrize("first", [None, "Gamma", "GaussianNoise", "PatchRemoval", "HorizontalFlip"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.float64])
+def test_inputs_not_modified_in_place(first, dtype) -> None:
+    batch = make_batch()
+    batch["image"] = batch["image"].to(dtype)
+    batch["name"] = ["a", "b", "c", "d"]
+    batch["extra"] = torch.arange(B)
+    before = {k: (v.clone() if isinstance(v, torch.Tensor) else list(v)) for k, v in batch.items()}
+    out, record = _everything(first)(batch, generator=1)
+    for k, v in batch.items():
+        if isinstance(v, torch.Tensor):
+            assert torch.equal(v, before[k]), f"{k} modified in place"
+            assert out[k].data_ptr() != v.data_ptr() or k == "extra"
+        else:
+            assert v == before[k]
+    # other keys pass through untouched (the very objects)
+    assert out["name"] is batch["name"] and out["extra"] is batch["extra"]
+    # same keys, shapes and dtypes
+    assert set(out) == set(batch)
+    for k, v in batch.items():
+        if isinstance(v, torch.Tensor):
+            assert out[k].shape == v.shape and out[k].dtype == v.dtype, k
+    pred = torch.rand(B, 1, H // 2, W // 2)
+    pred_before = pred.clone()
+    record.undo(pred)
+    assert torch.equal(pred, pred_before)
+
+
+def test_output_in_unit_range_and_finite() -> None:
+    batch = make_batch()
+    for seed in range(3):
+        out, _ = _everything()(batch, generator=seed)
+        y = out["image"]
+        assert bool(torch.isfinite(y).all()) and float(y.min()) >= 0.0 and float(y.max()) <= 1.0
+        assert bool((out["sparse_depth"] >= 0).all()) and bool((out["depth"] >= 0).all())
+
+
+@pytest.mark.parametrize("size", [(32, 64), (33, 47), (96, 320)])
+def test_output_size_equals_input_size(size) -> None:
+    h, w = size
+    batch = {"image": torch.rand(3, 3, h, w), "sparse_depth": torch.zeros(3, 1, h, w), "depth": torch.rand(3, 1, h, w)}
+    out, record = _everything()(batch, generator=0)
+    for k in batch:
+        assert out[k].shape == batch[k].shape
+    assert record.size == (h, w) and record.batch_size == 3
+
+
+def test_contiguity_layouts_accepted() -> None:
+    """channels_last and sliced (non-contiguous) inputs augment like their contiguous copies."""
+    batch = make_batch()
+    pipe = _everything()
+    ref, _ = pipe(batch, generator=3)
+    cl = dict(batch, image=batch["image"].contiguous(memory_format=torch.channels_last))
+    out, _ = pipe(cl, generator=3)
+    assert torch.allclose(out["image"], ref["image"], atol=1e-6)
+    wide = torch.zeros(B, 3, H, 2 * W)
+    wide[..., ::2] = batch["image"]
+    sliced = dict(batch, image=wide[..., ::2])
+    assert not sliced["image"].is_contiguous()
+    out, _ = pipe(sliced, generator=3)
+    assert torch.allclose(out["image"], ref["image"], atol=1e-6)
+
+
+def test_patch_removal_accepts_permuted_layout() -> None:
+    batch = make_batch()
+    image_t = batch["image"].transpose(2, 3).contiguous().transpose(2, 3)  # same values, permuted strides
+    pipe = augundo.Pipeline([PatchRemoval((0.004, 0.004), p=1.0)])
+    ref, _ = pipe(batch, generator=0)
+    out, _ = pipe(dict(batch, image=image_t), generator=0)
+    assert torch.equal(out["image"], ref["image"])
+
+
+def test_no_global_rng_state_touched() -> None:
+    batch = make_batch()
+    pipe = _everything()
+    state = torch.get_rng_state()
+    out1, _ = pipe(batch, generator=0)
+    out2, _ = pipe(batch)  # fresh entropy, still no global RNG
+    out3, _ = pipe(batch)
+    assert torch.equal(torch.get_rng_state(), state)
+    assert not torch.equal(out2["image"], out3["image"]), "generator=None must draw fresh parameters"
+
+
+def test_record_is_immutable_from_outside() -> None:
+    batch = make_batch()
+    _, record = _everything()(batch, generator=0)
+    m = record.matrix
+    m.zero_()
+    assert float(record.matrix.abs().sum()) > 0
+    with pytest.raises(Exception):
+        record.size = (1, 1)
+
+
+def test_degenerate_batches() -> None:
+    """One sample, and sparse maps with no points at all."""
+    pipe = augundo.preset("void-completion")
+    one_sample = make_batch(b=1)
+    out, record = pipe(one_sample, generator=0)
+    assert out["image"].shape == (1, 3, H, W) and record.batch_size == 1
+    empty = dict(make_batch(), sparse_depth=torch.zeros(B, 1, H, W))
+    out, _ = pipe(empty, generator=0)
+    assert torch.equal(out["sparse_depth"], torch.zeros(B, 1, H, W))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu() -> None:
+    pipe = augundo.Pipeline([Brightness(p=1.0), Contrast(p=1.0), Saturation(p=1.0), Hue(p=1.0), Gamma(p=1.0),
+                             HorizontalFlip(p=0.5), Rotate(p=1.0), ResizeUp(p=0.5), PointRemoval(p=0.5)])
+    batch = make_batch()
+    cuda = {k: v.cuda() for k, v in batch.items()}
+    out_c, rec_c = pipe(cuda, generator=3)
+    out, rec = pipe(batch, generator=3)
+    assert torch.equal(rec.matrix, rec_c.matrix)
+    for k in batch:
+        assert out_c[k].device.type == "cuda"
+    assert torch.allclose(out_c["image"].cpu(), out["image"], atol=1e-4)
+    assert torch.allclose(out_c["intrinsics"].cpu(), out["intrinsics"], atol=1e-4)
+    replay = pipe.replay(cuda, rec_c)
+    assert all(torch.equal(replay[k], out_c[k]) for k in batch)
+    pred = torch.rand(B, 1, H // 2, W // 2)
+    u_c, v_c = rec_c.undo(pred.cuda())
+    u, v = rec.undo(pred)
+    assert torch.allclose(u_c.cpu(), u, atol=1e-5) and float((v_c.cpu() != v).float().mean()) < 1e-3

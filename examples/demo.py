@@ -1,0 +1,104 @@
+"""The main job (`make demo`): SC-Depth on ONE short sequence, standard augmentation vs AugUndo.
+
+    python examples/demo.py [--steps 300] [--size 64x224] [--out runs/demo] [--data data/demo-world]
+
+1. renders the embedded synthetic driving world (3 sequences: train / val / test, different layouts);
+2. trains SC-Depth v1 twice on the first 60 frames of the training sequence, same seed, same steps:
+   ``--aug standard`` (SC-Depth's flip + scale-crop) and ``--aug augundo`` (kitti-mono preset, undone);
+3. evaluates both on the held-out test sequence (depth metrics, visual odometry);
+4. prints a table and writes ``runs/demo/summary.md`` with the pictures next to it.
+
+A few hundred CPU steps at 64x224 show the pipeline working end to end and the first trend; they are
+not a converged model (the thesis trains for hours on a GPU). Pass ``--steps`` to go further.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from integrations.sc_depth.evaluate import evaluate  # noqa: E402
+from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
+from integrations.sc_depth.trainer import train  # noqa: E402
+from integrations.sc_depth.world import render_world  # noqa: E402
+
+MODES = ("standard", "augundo")
+VO_LENGTHS = (10, 20, 30, 40, 50)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--size", type=parse_size, default=(64, 224))
+    p.add_argument("--frames", type=int, default=80, help="frames per rendered sequence")
+    p.add_argument("--max-frames", type=int, default=60, help="frames of the training sequence used")
+    p.add_argument("--out", default=str(ROOT / "runs" / "demo"))
+    p.add_argument("--data", default=str(ROOT / "data" / "demo-world"))
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    out, data = Path(args.out), Path(args.data)
+    t0 = time.time()
+
+    if not (data / "world.json").exists():
+        print(f"[1/3] rendering the synthetic world into {data}")
+        shutil.rmtree(data, ignore_errors=True)
+        render_world(data, sequences=3, frames=args.frames, size=(128, 416), seed=args.seed)
+    else:
+        print(f"[1/3] using the world already rendered in {data}")
+    train_seq = (data / "train.txt").read_text().split()[0]
+
+    results = {}
+    for mode in MODES:
+        run = out / mode
+        shutil.rmtree(run, ignore_errors=True)
+        print(f"[2/3] training --aug {mode} on {train_seq} ({args.max_frames} frames), {args.steps} steps")
+        opts = TrainOptions(data=str(data), out=str(run), aug=mode, preset="kitti-mono", steps=args.steps,
+                            batch_size=4, size=args.size, seed=args.seed, train_sequences=[train_seq],
+                            max_frames=args.max_frames, checkpoint_every=max(args.steps // 2, 1),
+                            val_every=max(args.steps // 3, 1), min_valid=1000)
+        train(opts)
+        print(f"[3/3] evaluating {mode} on the test sequence")
+        results[mode] = evaluate(data, run, run / "eval", vo_lengths=VO_LENGTHS)
+
+    summary = write_summary(out, results, args, train_seq, time.time() - t0)
+    print("\n" + summary)
+    return 0
+
+
+def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float) -> str:
+    lines = [
+        "# Demo: SC-Depth on one short sequence, standard augmentation vs AugUndo", "",
+        f"Synthetic world, trained on `{train_seq}` (first {args.max_frames} frames), {args.steps} steps, batch 4, "
+        f"{args.size[0]}x{args.size[1]}, seed {args.seed}; evaluated on the held-out test sequence. "
+        f"Whole demo: {seconds / 60:.1f} min.", "",
+        "| mode | abs_rel | a1 | t_rel (%) | r_rel (deg/100m) |", "|---|---|---|---|---|",
+    ]
+    for mode, r in results.items():
+        d = r["depth"]
+        odo = list(r["odometry"].values())
+        t_rel = sum(o["t_rel"] for o in odo) / len(odo)
+        r_rel = sum(o["r_rel"] for o in odo) / len(odo)
+        lines.append(f"| {mode} | {d['abs_rel']:.4f} | {d['a1']:.4f} | {t_rel:.2f} | {r_rel:.2f} |")
+    lines += [
+        "", f"VO segment lengths {', '.join(map(str, VO_LENGTHS))} m (the sequences are too short for KITTI's 100-800 m).",
+        "", "What this shows: the whole pipeline (render, train with augment + undo, evaluate) on a CPU in minutes. "
+        "A few hundred steps are far from convergence, and one seed on one test sequence is not a significant "
+        "comparison; see the README for what a full run takes.", "",
+    ]
+    for mode in results:
+        lines += [f"## {mode}", "", f"![depth {mode}]({mode}/eval/depth_{next(iter(results[mode]['odometry']))}.png)",
+                  "", f"![trajectory {mode}]({mode}/eval/trajectory_{next(iter(results[mode]['odometry']))}.png)", ""]
+    text = "\n".join(lines)
+    (out / "summary.md").write_text(text)
+    (out / "summary.json").write_text(json.dumps(results, indent=2, sort_keys=True))
+    return text
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""The four augmentation modes of the trainer: what each network sees and what the loss sees.
+
+A :class:`Snippet` is a target frame t with its references (t-1, t+1). Each mode builds, from
+the original snippet, the depth network's inputs, the pose network's inputs, the frames and
+intrinsics the loss uses, and (augundo only) how to bring predicted depths back:
+
+========  ====================  ==================  =====================================
+mode      depth-net input       pose-net input      loss frames / K
+========  ====================  ==================  =====================================
+none      original              original            original
+standard  SC-Depth flip+scale   same as depth net   augmented snippet, updated K
+naive     preset, whole snippet same as depth net   augmented snippet, augmented K
+augundo   preset, every frame   original            original (depth undone, masked)
+========  ====================  ==================  =====================================
+
+``standard`` and ``naive`` augment the whole snippet with one set of parameters and treat a
+flipped snippet as a *mirrored world* (as SC-Depth's own flip does): the loss K keeps
+``fx > 0`` with ``cx' = W - 1 - cx``, so the pose network is asked for the motion it sees in the
+mirrored frames. (augundo's ``out["intrinsics"]`` are the exact intrinsics of the flipped image
+of the *same* world, ``fx' = -fx``; composing with ``diag(-1, 1, 1)`` turns one into the other.)
+All geometry goes through augundo's kernels and records: nothing here re-implements a warp.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+import augundo
+from augundo import functional as Fn
+
+
+@dataclass
+class Snippet:
+    """Frames of one batch: ``tgt`` (B,3,H,W), ``refs`` list of (B,3,H,W), ``K`` (B,3,3)."""
+
+    tgt: torch.Tensor
+    refs: list[torch.Tensor]
+    K: torch.Tensor
+
+    @staticmethod
+    def from_batch(batch: dict, device: torch.device) -> "Snippet":
+        refs = batch["ref_images"].to(device)
+        return Snippet(batch["image"].to(device), list(refs.unbind(1)), batch["intrinsics"].to(device))
+
+
+@dataclass
+class Views:
+    """What a mode hands to the networks and to the loss."""
+
+    depth_in: Snippet  # the depth network's inputs (K unused)
+    pose_in: Snippet  # the pose network's inputs (K unused)
+    loss: Snippet  # frames and K of the loss
+    record: augundo.Record | None = None  # augundo: record of the stacked [tgt, *refs] augmentation
+
+    def undo(self, depths: list[list[torch.Tensor]]) -> tuple[list[list[torch.Tensor]], list[torch.Tensor | None]]:
+        """augundo: warp every frame's depth scales back; returns (depths, validity per frame).
+
+        Args:
+            depths: per frame (tgt first, then refs), the list of depth scales (B,1,h,w).
+        """
+        if self.record is None:
+            return depths, [None] * len(depths)
+        n = len(depths)
+        undone_scales, valid = [], None
+        for s in range(len(depths[0])):
+            out, v = self.record.undo(torch.cat([d[s] for d in depths]))
+            undone_scales.append(out.chunk(n))
+            valid = v.chunk(n) if s == 0 else valid
+        return [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)], list(valid)
+
+
+def _mirror_world(k: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """Right-multiply by diag(-1,1,1) where the map flips handedness (det < 0)."""
+    flip = torch.linalg.det(matrix[:, :2, :2]) < 0
+    sign = torch.ones(k.shape[0], 3, dtype=k.dtype, device=k.device)
+    sign[flip.to(k.device), 0] = -1
+    return k * sign[:, None, :]
+
+
+def sc_depth_standard_matrix(batch: int, size: tuple[int, int], generator: torch.Generator) -> torch.Tensor:
+    """SC-Depth's RandomHorizontalFlip (p=0.5) + RandomScaleCrop as one (B,3,3) matrix per sample.
+
+    Scale: independent ``sx, sy ~ U(1, 1.15)``; the frame is resized to
+    ``(int(H sy), int(W sx))`` and cropped back to H x W at a random integer offset.
+    """
+    h, w = size
+    flip = torch.rand(batch, generator=generator, dtype=torch.float64) < 0.5
+    s = 1 + 0.15 * torch.rand(batch, 2, generator=generator, dtype=torch.float64)
+    sw, sh = (w * s[:, 0]).floor(), (h * s[:, 1]).floor()
+    ox = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sw - w + 1)).floor()
+    oy = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sh - h + 1)).floor()
+    m = Fn.eye(batch)
+    m[:, 0, 0] = torch.where(flip, -1.0, 1.0)
+    m[:, 0, 2] = torch.where(flip, float(w), 0.0)
+    scale_crop = Fn.eye(batch)
+    scale_crop[:, 0, 0], scale_crop[:, 1, 1] = sw / w, sh / h
+    scale_crop[:, 0, 2], scale_crop[:, 1, 2] = -ox, -oy
+    return scale_crop @ m
+
+
+def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:
+    """Warp every frame of the snippet once with the same per-sample matrix (augundo's kernels)."""
+    size = tuple(snippet.tgt.shape[-2:])
+    n = 1 + len(snippet.refs)
+    stacked = matrix.repeat(n, 1, 1)
+    theta_inv = torch.linalg.inv(Fn.normalise_matrix(stacked, size))
+    groups = Fn.ExactGroups.from_matrix(stacked, size)
+    frames = torch.cat([snippet.tgt, *snippet.refs])
+    warped = Fn.warp(frames, theta_inv, groups, mode="bilinear", padding_mode="border").chunk(n)
+    k = _mirror_world(Fn.intrinsics_after(matrix, snippet.K), matrix)
+    return Snippet(warped[0], list(warped[1:]), k)
+
+
+def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator) -> Views:
+    """Build the networks' and the loss's views of ``snippet`` for ``mode``."""
+    if mode == "none":
+        return Views(snippet, snippet, snippet)
+    if mode == "standard":
+        b, _, h, w = snippet.tgt.shape
+        aug = _warp_snippet(snippet, sc_depth_standard_matrix(b, (h, w), generator))
+        return Views(aug, aug, aug)
+    if pipe is None:
+        raise ValueError(f"mode {mode!r} needs an augundo pipeline")
+    if mode == "naive":
+        out, record = pipe({"image": snippet.tgt, "intrinsics": snippet.K}, generator=generator)
+        refs = [pipe.replay({"image": r}, record)["image"] for r in snippet.refs]  # same params, whole snippet
+        aug = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
+        return Views(aug, aug, aug)
+    if mode == "augundo":
+        frames = torch.cat([snippet.tgt, *snippet.refs])  # every depth-net input augmented independently
+        out, record = pipe({"image": frames}, generator=generator)
+        parts = out["image"].chunk(1 + len(snippet.refs))
+        return Views(Snippet(parts[0], list(parts[1:]), snippet.K), snippet, snippet, record)
+    raise ValueError(f"unknown augmentation mode {mode!r}")

@@ -1,0 +1,275 @@
+"""The SC-Depth trainer: the four modes, run files, exact resume, bad input, DDP, evaluation."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import augundo
+from integrations.sc_depth import evaluate as ev
+from integrations.sc_depth.modes import Snippet, make_views, sc_depth_standard_matrix
+from integrations.sc_depth.options import TrainOptions, parse_train
+from integrations.sc_depth.trainer import Trainer, main as train_main, train
+from integrations.sc_depth.world import render_world
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = (64, 96)
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("trainer") / "world"
+    return render_world(out, sequences=3, frames=12, size=SIZE, seed=5, moving_objects=1, progress=False)
+
+
+def opts(world: Path, out: Path, **kw) -> TrainOptions:
+    base = dict(data=str(world), out=str(out), size=SIZE, batch_size=2, steps=4, checkpoint_every=2,
+                val_every=0, min_valid=100, progress=False, max_frames=8)
+    base.update(kw)
+    return TrainOptions(**base)
+
+
+def read_log(run: Path) -> list[dict]:
+    with (run / "log.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+# ---------------------------------------------------------------- modes
+
+
+def _snippet(b: int = 2) -> Snippet:
+    g = torch.Generator().manual_seed(0)
+    k = torch.tensor([[50.0, 0, 47.5], [0, 50.0, 31.5], [0, 0, 1]]).repeat(b, 1, 1)
+    return Snippet(torch.rand(b, 3, *SIZE, generator=g), [torch.rand(b, 3, *SIZE, generator=g) for _ in range(2)], k)
+
+
+def test_none_mode_is_identity():
+    s = _snippet()
+    v = make_views("none", s, None, torch.Generator().manual_seed(0))
+    assert v.depth_in is s and v.pose_in is s and v.loss is s and v.record is None
+
+
+def test_augundo_mode_augments_depth_inputs_only_and_undoes():
+    s = _snippet()
+    pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
+    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0))
+    assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
+    assert all(torch.equal(a, r.flip(-1)) for a, r in zip(v.depth_in.refs, s.refs))
+    assert v.pose_in is s and v.loss is s  # pose net and loss see the original frames and K
+    depths = [[f[:, :1] * 10 + 1] for f in (v.depth_in.tgt, *v.depth_in.refs)]
+    undone, valid = v.undo(depths)
+    assert torch.equal(undone[0][0], s.tgt[:, :1] * 10 + 1)  # a flip undoes exactly
+    assert all(bool(m.all()) for m in valid)
+
+
+def test_augundo_mode_draws_each_frame_independently():
+    s = _snippet(4)
+    v = make_views("augundo", s, augundo.preset("kitti-mono"), torch.Generator().manual_seed(3))
+    m = v.record.matrix.view(3, 4, 3, 3)  # [tgt, ref0, ref1] x batch
+    assert not torch.allclose(m[0], m[1]) and not torch.allclose(m[0], m[2])
+
+
+def test_naive_mode_shares_parameters_over_the_snippet_and_uses_augmented_k():
+    s = _snippet()
+    pipe = augundo.Pipeline([augundo.Rotate((10, 10), p=1.0), augundo.Brightness((0.5, 0.5), p=1.0)])
+    v = make_views("naive", s, pipe, torch.Generator().manual_seed(0))
+    out, record = pipe({"image": s.tgt, "intrinsics": s.K}, generator=torch.Generator().manual_seed(0))
+    assert v.depth_in is v.pose_in is v.loss and v.record is None  # nothing is undone
+    assert torch.equal(v.loss.tgt, out["image"])
+    assert torch.equal(v.loss.refs[0], pipe.replay({"image": s.refs[0]}, record)["image"])  # same params
+    assert torch.allclose(v.loss.K, out["intrinsics"])  # the augmented (rotated) K, no flip here
+    assert not torch.allclose(v.loss.K, s.K)
+
+
+def test_standard_mode_matrix_is_flip_scale_crop_and_k_keeps_fx_positive():
+    m = sc_depth_standard_matrix(64, SIZE, torch.Generator().manual_seed(0))
+    sx, sy = m[:, 0, 0].abs(), m[:, 1, 1]
+    assert bool(((sx >= 1) & (sx <= 1.15) & (sy >= 1) & (sy <= 1.15)).all())
+    assert 10 < int((m[:, 0, 0] < 0).sum()) < 54  # about half flipped
+    # the crop stays inside the scaled frame: corners of the output map inside the source
+    inv = torch.linalg.inv(m)
+    corners = torch.tensor([[0.0, 0, 1], [SIZE[1], SIZE[0], 1]], dtype=torch.float64).T
+    src = inv @ corners  # (B,3,2): x and y of the two corners in the source frame
+    assert bool((src[:, 0] >= -1e-9).all() and (src[:, 0] <= SIZE[1] + 1e-9).all())
+    assert bool((src[:, 1] >= -1e-9).all() and (src[:, 1] <= SIZE[0] + 1e-9).all())
+    v = make_views("standard", _snippet(8), None, torch.Generator().manual_seed(1))
+    assert bool((v.loss.K[:, 0, 0] > 0).all())  # mirrored world: fx stays positive under flips
+
+
+# ---------------------------------------------------------------- training runs
+
+
+@pytest.mark.parametrize("mode", ["none", "standard", "naive", "augundo"])
+def test_every_mode_trains_and_writes_its_run(world, tmp_path, mode):
+    run = tmp_path / mode
+    train(opts(world, run, aug=mode, steps=2, val_every=2))
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["aug"] == mode and cfg["steps"] == 2 and cfg["size"] == list(SIZE)
+    rows = read_log(run)
+    assert [int(r["step"]) for r in rows] == [1, 2]
+    assert all(np.isfinite(float(r["loss"])) and float(r["photo"]) > 0 for r in rows)
+    ckpt = torch.load(run / "last.pt", weights_only=False)
+    assert ckpt["step"] == 2 and {"depth_net", "pose_net", "optimizer", "aug_rng"} <= set(ckpt)
+    assert (run / "best.pt").exists()  # validation on val (with ground truth) ran at step 2
+    if mode == "augundo":
+        assert all(float(r["valid_frac"]) <= 1 for r in rows)
+
+
+def test_training_changes_the_weights(world, tmp_path):
+    t = Trainer(opts(world, tmp_path / "w"))
+    before = {k: v.clone() for k, v in t.depth_net.state_dict().items()}
+    t.train_step(next(t.batches()))
+    changed = [k for k, v in t.depth_net.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])]
+    assert len(changed) > 10
+
+
+def test_resume_equals_an_uninterrupted_run(world, tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(opts(world, full, aug="augundo", steps=4))
+    train(opts(world, part, aug="augundo", steps=2))
+    train(opts(world, part, aug="augundo", steps=4, resume=True))
+    a, b = read_log(full), read_log(part)
+    assert [r["step"] for r in b] == ["1", "2", "3", "4"]  # each step once across the resume
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    sa = torch.load(full / "last.pt", weights_only=False)["depth_net"]
+    sb = torch.load(part / "last.pt", weights_only=False)["depth_net"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_resume_drops_log_rows_past_the_checkpoint(world, tmp_path):
+    run = tmp_path / "r"
+    train(opts(world, run, steps=2))
+    with (run / "log.csv").open("a") as f:  # a crash after step 3 was logged but before it was saved
+        f.write("3,1,1,1,1,1,0,0.0001\n")
+    train(opts(world, run, steps=3, resume=True))
+    assert [r["step"] for r in read_log(run)] == ["1", "2", "3"]
+
+
+def test_checkpoint_is_written_atomically(world, tmp_path, monkeypatch):
+    run = tmp_path / "atomic"
+    train(opts(world, run, steps=2))
+    good = (run / "last.pt").read_bytes()
+    t = Trainer(opts(world, run, steps=2, resume=True))
+
+    def boom(obj, path, *a, **k):
+        Path(path).write_bytes(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", boom)
+    with pytest.raises(OSError):
+        t.save("last.pt")
+    assert (run / "last.pt").read_bytes() == good
+
+
+def test_non_finite_loss_skips_then_stops(world, tmp_path, monkeypatch):
+    t = Trainer(opts(world, tmp_path / "nan", max_bad_steps=3))
+    real = t.compute_losses
+
+    def poisoned(*a, **k):
+        loss, terms = real(*a, **k)
+        return loss * float("nan"), terms
+
+    monkeypatch.setattr(t, "compute_losses", poisoned)
+    batch = next(t.batches())
+    before = {k: v.clone() for k, v in t.depth_net.state_dict().items()}
+    with pytest.warns(RuntimeWarning, match="non-finite"):
+        assert t.train_step(batch)["skipped"] == 1
+    assert all(torch.equal(v, before[k]) for k, v in t.depth_net.state_dict().items())
+    with pytest.warns(RuntimeWarning), pytest.raises(FloatingPointError, match="in a row"):
+        for _ in range(3):
+            t.train_step(batch)
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--size", "60x96"], "multiples of 32"),
+    (["--preset", "nope"], "unknown preset"),
+    (["--disable", "XYZ"], "unknown augmentation code"),
+    (["--max-frames", "2"], "max-frames"),
+    (["--bogus"], "unrecognized"),
+])
+def test_bad_options_exit_with_a_message(world, tmp_path, capsys, argv, needle):
+    with pytest.raises(SystemExit) as e:
+        parse_train(["--data", str(world), "--out", str(tmp_path / "x")] + argv)
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_bad_data_gets_a_clear_error(tmp_path, capsys):
+    assert train_main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 1
+    assert "no such folder" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    (bad / "s0").mkdir(parents=True)
+    (bad / "train.txt").write_text("s0\n")
+    for i in range(4):
+        (bad / "s0" / f"{i:06d}.jpg").write_bytes(b"not a jpeg")
+    assert train_main(["--data", str(bad), "--out", str(tmp_path / "r2"), "--size", "64x96"]) == 1
+    assert "cam.txt" in capsys.readouterr().err
+
+
+def test_existing_run_needs_resume(world, tmp_path):
+    run = tmp_path / "done"
+    train(opts(world, run, steps=1))
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(opts(world, run, steps=2))
+
+
+# ---------------------------------------------------------------- evaluation
+
+
+def test_eval_writes_metrics_trajectories_and_pictures(world, tmp_path, capsys):
+    run = tmp_path / "run"
+    train(opts(world, run, steps=1))
+    out = tmp_path / "eval"
+    from integrations.sc_depth.__main__ import main as cli
+
+    assert cli(["eval", "--data", str(world), "--checkpoint", str(run), "--out", str(out),
+                "--vo-lengths", "2,4,6"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"abs_rel", "a1", "rmse"} <= set(m["depth"]) and 0 < m["depth"]["abs_rel"] < 10
+    (seq,) = m["odometry"]
+    assert {"t_rel", "r_rel", "ate", "rpe_t", "rpe_r"} <= set(m["odometry"][seq])
+    poses = np.loadtxt(out / f"{seq}.txt")
+    assert poses.shape == (12, 12) and np.allclose(poses[0], np.eye(4)[:3].ravel())
+    assert (out / f"depth_{seq}.png").stat().st_size > 1000 and (out / f"trajectory_{seq}.png").stat().st_size > 1000
+
+
+def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
+    """pose_net(I_t, I_t+1) maps points of t into t+1; frame t+1's camera-to-world is P_t @ inv(T)."""
+    forward = torch.tensor([0.0, 0.0, -1.0, 0, 0, 0])  # points move 1 m towards the camera: camera went +z
+
+    class Depth(torch.nn.Module):
+        def forward(self, x):
+            return [torch.ones(x.shape[0], 1, *x.shape[-2:])]
+
+    class Pose(torch.nn.Module):
+        def forward(self, a, b):
+            return forward.repeat(a.shape[0], 1)
+
+    frames = [{"image": torch.rand(3, 64, 64)} for _ in range(5)]
+    _, poses = ev.predict_sequence(Depth(), Pose(), frames, torch.device("cpu"), batch=2)
+    assert np.allclose(poses[:, 2, 3], [0, 1, 2, 3, 4])
+
+
+# ---------------------------------------------------------------- DDP
+
+
+def test_two_cpu_processes_with_torchrun(world, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "integrations.sc_depth", "train", "--data", str(world), "--out", str(run), "--size", "64x96",
+           "--batch-size", "1", "--steps", "2", "--checkpoint-every", "1", "--val-every", "0", "--min-valid", "100",
+           "--max-frames", "8", "--no-progress"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [r["step"] for r in read_log(run)] == ["1", "2"]  # rank 0 alone writes: each step once
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 2

@@ -25,10 +25,12 @@ test-all: $(STAMP)
 	OMP_NUM_THREADS=$(THREADS) $(BIN)/python -m pytest -q -m ''
 
 demo: $(STAMP)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python examples/roundtrip.py
 	OMP_NUM_THREADS=$(THREADS) $(BIN)/python examples/demo.py
 
 bench: $(STAMP)
 	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/augment.py
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/train_step.py
 
 clean:
-	rm -rf $(VENV) runs examples/out
+	rm -rf $(VENV) runs data examples/out

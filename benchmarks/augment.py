@@ -42,19 +42,23 @@ def make_inputs(b: int, h: int, w: int, device: str) -> dict[str, torch.Tensor]:
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def timed(fn, repeats: int, device: str, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
+def timed(fns: dict, repeats: int, device: str, warmup: int = 3) -> dict[str, float]:
+    """Median ms per call of each function; calls are interleaved round-robin so that machine
+    noise (shared CPUs) hits every candidate alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
-        if device == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        fn()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+        for name, fn in fns.items():
+            if device == "cuda":
+                torch.cuda.synchronize()
+            t0 = time.perf_counter()
+            fn()
+            if device == "cuda":
+                torch.cuda.synchronize()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) * 1e3 for name, t in times.items()}
 
 
 def bench_augundo(batch, pred):
@@ -115,11 +119,9 @@ def run_device(device: str, args) -> dict[str, float]:
     h, w = args.size
     batch = make_inputs(args.batch, h, w, device)
     pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
-    return {
-        "floor": timed(bench_floor(batch, pred, args.repeats + 3), args.repeats, device),
-        "augundo": timed(bench_augundo(batch, pred), args.repeats, device),
-        "kornia": timed(bench_kornia(batch, pred), args.repeats, device),
-    }
+    fns = {"floor": bench_floor(batch, pred, args.repeats + 3), "augundo": bench_augundo(batch, pred),
+           "kornia": bench_kornia(batch, pred)}
+    return timed(fns, args.repeats, device)
 
 
 def main(argv: list[str] | None = None) -> int:

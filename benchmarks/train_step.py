@@ -3,8 +3,8 @@
     python benchmarks/train_step.py [--size 128x416] [--batch-size 4] [--repeats 5] [--threads 2]
 
 Each mode gets its own Trainer (same seed, same initial weights) and the same batch of random
-frames; modes are interleaved repeat by repeat so machine noise hits all of them alike, and
-medians are reported. A step is the trainer's real ``train_step``: views, depth of 3 frames,
+frames; modes are interleaved repeat by repeat, in a rotating order, so machine noise hits all of
+them alike, and medians are reported. A step is the trainer's real ``train_step``: views, depth of 3 frames,
 undo (augundo), 4 pose passes, Eq. 3.8, backward, Adam. The augundo share times, on the same
 batch, what augundo adds to a step: augmenting the 3B depth-net inputs and undoing the 3B
 depth maps.
@@ -81,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         step(m)
     times = {m: [] for m in MODES}
     overhead = []
-    for _ in range(args.repeats):
-        for m in MODES:
+    for r in range(args.repeats):
+        for m in MODES[r % len(MODES):] + MODES[:r % len(MODES)]:  # rotate the order: no position bias
             times[m].append(seconds(lambda: step(m)))
         overhead.append(seconds(augundo_overhead))
     med = {m: statistics.median(v) for m, v in times.items()}

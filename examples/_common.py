@@ -38,7 +38,7 @@ def save_grid(path: Path, rows: list[list[tuple[str, np.ndarray]]], title: str =
     from matplotlib.figure import Figure
 
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
-    fig = Figure(figsize=(3.2 * n_cols, 2.4 * n_rows), dpi=100)
+    fig = Figure(figsize=(3.2 * n_cols, 2.4 * n_rows), dpi=72)
     for r, row in enumerate(rows):
         for c, (caption, arr) in enumerate(row):
             ax = fig.add_subplot(n_rows, n_cols, r * n_cols + c + 1)

@@ -1,6 +1,6 @@
 """The main job (`make demo`): SC-Depth on ONE short sequence, standard augmentation vs AugUndo.
 
-    python examples/demo.py [--steps 300] [--size 64x224] [--out runs/demo] [--data data/demo-world]
+    python examples/demo.py [--steps 200] [--size 64x224] [--out runs/demo] [--data data/demo-world]
 
 1. renders the embedded synthetic driving world (3 sequences: train / val / test, different layouts);
 2. trains SC-Depth v1 twice on the first 60 frames of the training sequence, same seed, same steps:
@@ -34,7 +34,7 @@ VO_LENGTHS = (10, 20, 30, 40, 50)
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--steps", type=int, default=200)
     p.add_argument("--size", type=parse_size, default=(64, 224))
     p.add_argument("--frames", type=int, default=80, help="frames per rendered sequence")
     p.add_argument("--max-frames", type=int, default=60, help="frames of the training sequence used")

@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader
 from . import plots
 from .data import FrameDataset, read_split
 from .geometry import pose_vec2mat
-from .metrics import chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
+from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
 from .networks import DispResNet, PoseResNet
 from .options import parse_size
 
@@ -98,8 +98,10 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
                                         gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
         if seq.poses is not None:
             odometry[name] = odometry_metrics(seq.poses, poses, lengths=vo_lengths, step=10, align="scale")
-            plots.plot_trajectories(out / f"trajectory_{name}.png", seq.poses, poses,
-                                    f"{name}: t_rel {odometry[name]['t_rel']:.2f}%, r_rel {odometry[name]['r_rel']:.2f} deg/100m")
+            aligned, scale = align_trajectory(seq.poses, poses, align="scale")
+            plots.plot_trajectories(out / f"trajectory_{name}.png", seq.poses, aligned,
+                                    f"{name}: t_rel {odometry[name]['t_rel']:.1f}%, r_rel "
+                                    f"{odometry[name]['r_rel']:.1f} deg/100m (pred x{scale:.3g})")
     result = {"depth": depth_metrics(np.concatenate(all_gt), np.concatenate(all_pred), min_depth=1e-3,
                                      max_depth=80.0, garg_crop=garg_crop) if all_gt else {},
               "odometry": odometry}

@@ -215,6 +215,27 @@ def test_bad_data_gets_a_clear_error(tmp_path, capsys):
     assert "cam.txt" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("case, needle", [
+    ("unreadable", "cannot read image"),
+    ("short", "at least 3"),
+])
+def test_bad_scene_gets_an_error_naming_the_file(world, tmp_path, capsys, case, needle):
+    bad = tmp_path / "bad"
+    scene = bad / "s0"
+    scene.mkdir(parents=True)
+    (bad / "train.txt").write_text("s0\n")
+    (scene / "cam.txt").write_text((world / "seq_00" / "cam.txt").read_text())
+    frames = sorted((world / "seq_00").glob("*.jpg"))[: 2 if case == "short" else 6]
+    for f in frames:
+        (scene / f.name).write_bytes(f.read_bytes())
+    if case == "unreadable":
+        (scene / frames[3].name).write_bytes(b"\xff\xd8 truncated")
+    assert train_main(["--data", str(bad), "--out", str(tmp_path / "r"), "--size", "64x96", "--steps", "6",
+                       "--batch-size", "1", "--val-every", "0", "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert needle in err and "s0" in err
+
+
 def test_existing_run_needs_resume(world, tmp_path):
     run = tmp_path / "done"
     train(opts(world, run, steps=1))

@@ -85,8 +85,8 @@ def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Te
     shift = torch.eye(3, dtype=torch.float64)
     shift[:2, 2] = 0.5
     unshift = torch.linalg.inv(shift)
-    k = intrinsics.detach().to("cpu", torch.float64)
-    return (unshift @ matrix @ shift @ k).to(intrinsics.device, intrinsics.dtype)
+    tat = (unshift @ matrix.to(torch.float64) @ shift).to(intrinsics.device, intrinsics.dtype)  # small, CPU-built
+    return tat @ intrinsics  # on K's device, no host sync; differentiable in K
 
 
 @dataclass(frozen=True)
@@ -128,10 +128,8 @@ class ExactGroups:
 # --------------------------------------------------------------------------- warps
 
 
-def affine_grid_xy(
-    theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The two coordinate planes (B,h,w) of :func:`affine_grid`, each contiguous.
+def _grid_terms(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device):
+    """Per plane k: the row term ``a_k u`` (B,1,w) and column term ``b_k v + c_k`` (B,h,1).
 
     An affine grid is ``x_src = a u + b v + c``: a row term plus a column term, so it is built
     by broadcasting two small tensors instead of a (B, h*w, 3) x (B, 3, 2) product.
@@ -140,10 +138,15 @@ def affine_grid_xy(
     t = theta[:, :2, :].to(device, dtype)
     u = (torch.arange(w, device=device, dtype=dtype) * 2 + 1) / w - 1
     v = (torch.arange(h, device=device, dtype=dtype) * 2 + 1) / h - 1
-    return tuple(  # type: ignore[return-value]
-        torch.add(t[:, k, 0, None, None] * u, t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None])
-        for k in range(2)
-    )
+    return [(t[:, k, 0, None, None] * u, t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None]) for k in range(2)]
+
+
+def affine_grid_xy(
+    theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two coordinate planes (B,h,w) of :func:`affine_grid`, each contiguous."""
+    (rx, cx), (ry, cy) = _grid_terms(theta, size, dtype, device)
+    return rx + cx, ry + cy
 
 
 def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -159,13 +162,9 @@ def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, 
         (B,h,w,2) grid of ``dtype`` on ``device``.
     """
     h, w = size
-    t = theta[:, :2, :].to(device, dtype)
-    u = (torch.arange(w, device=device, dtype=dtype) * 2 + 1) / w - 1
-    v = (torch.arange(h, device=device, dtype=dtype) * 2 + 1) / h - 1
-    grid = torch.empty(t.shape[0], h, w, 2, device=device, dtype=dtype)
-    for k in range(2):
-        torch.add(t[:, k, 0, None, None] * u, t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None],
-                  out=grid[..., k])
+    grid = torch.empty(theta.shape[0], h, w, 2, device=device, dtype=dtype)
+    for k, (row, col) in enumerate(_grid_terms(theta, size, dtype, device)):
+        torch.add(row, col, out=grid[..., k])
     return grid
 
 
@@ -326,14 +325,6 @@ def patch_pixels(centres: torch.Tensor, size: tuple[int, int], patch: int) -> to
     ok = (row_ok[:, :, None] & col_ok[:, None, :]).reshape(-1, patch * patch)
     pixel = centres[:, None] + (d[:, None] * w + d).reshape(1, -1)
     return torch.where(ok, pixel, centres[:, None])
-
-
-def patch_mask(sample: torch.Tensor, centres: torch.Tensor, batch: int, size: tuple[int, int], patch: int) -> torch.Tensor:
-    """:func:`patch_pixels` of centres (M,) belonging to samples ``sample`` (M,) as a mask (B,1,H,W)."""
-    h, w = size
-    mask = torch.zeros(batch, h * w, dtype=torch.bool, device=centres.device)
-    mask[sample[:, None], patch_pixels(centres, size, patch)] = True
-    return mask.view(batch, 1, h, w)
 
 
 _MIX1 = -4658895280553007687  # 0xbf58476d1ce4e5b9 as int64 (splitmix64 constants)

@@ -60,7 +60,10 @@ class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
         if not isinstance(pipe, Pipeline):
             raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
         self.loader, self.pipe, self.keys = loader, pipe, tuple(keys) if keys is not None else None
-        self.device = torch.device(device) if device is not None else None
+        try:
+            self.device = torch.device(device) if device is not None else None
+        except (RuntimeError, TypeError) as e:
+            raise ValueError(f"device must be a torch device like 'cpu' or 'cuda:0', got {device!r} ({e})") from None
         self.generator = make_generator(generator)  # one stream for the whole iteration
 
     def __len__(self) -> int:

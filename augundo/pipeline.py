@@ -72,6 +72,8 @@ class Pipeline:
     def __init__(
         self, transforms: Sequence[Transform], image_padding: str = "border", scale_depth: bool = False
     ) -> None:
+        if isinstance(transforms, Transform) or not isinstance(transforms, Sequence):
+            raise TypeError(f"transforms must be a list of augundo transforms, got {type(transforms).__name__}")
         transforms = list(transforms)
         for t in transforms:
             if not isinstance(t, Transform):
@@ -156,7 +158,8 @@ class Pipeline:
 
         out = dict(batch)
         image = self._photometric(batch["image"], params)
-        out["image"] = self._geometric(image, theta_inv, groups, "bilinear", self.image_padding)
+        owned = image is not batch["image"]
+        out["image"] = self._geometric(image, theta_inv, groups, "bilinear", self.image_padding, owned)
         if "depth" in batch:
             depth = self._geometric(batch["depth"], theta_inv, groups, "nearest", "zeros")
             out["depth"] = depth / zoom.to(depth)[:, None, None, None] if zoom is not None else depth
@@ -189,9 +192,12 @@ class Pipeline:
         return work if work.dtype == image.dtype else work.to(image.dtype)
 
     @staticmethod
-    def _geometric(x: torch.Tensor, theta_inv: torch.Tensor, groups: Fn.ExactGroups, mode: str, padding: str):
+    def _geometric(
+        x: torch.Tensor, theta_inv: torch.Tensor, groups: Fn.ExactGroups, mode: str, padding: str, owned: bool = False
+    ) -> torch.Tensor:
+        """One resampling of ``x``; ``owned``: x is ours already (no copy needed for the identity)."""
         if groups.all_identity:
-            return x.clone()
+            return x if owned else x.clone()
         work = x if x.dtype in (torch.float32, torch.float64) else x.float()
         return Fn.warp(work, theta_inv, groups, mode=mode, padding_mode=padding).to(x.dtype)
 

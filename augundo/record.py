@@ -55,6 +55,10 @@ class Record:
     _groups: Fn.ExactGroups = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not isinstance(self._matrix, torch.Tensor) or self._matrix.ndim != 3 or self._matrix.shape[1:] != (3, 3):
+            raise ValueError(f"record matrix must be a (B,3,3) tensor, got {getattr(self._matrix, 'shape', self._matrix)!r}")
+        if len(self.size) != 2 or min(int(v) for v in self.size) < 1:
+            raise ValueError(f"record size must be (H, W) with positive sides, got {self.size!r}")
         m = self._matrix.detach().to("cpu", torch.float64).clone()
         object.__setattr__(self, "_matrix", m)
         object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
@@ -76,7 +80,7 @@ class Record:
         return torch.linalg.det(self._matrix[:, :2, :2]).abs().sqrt()
 
     def undo(
-        self, pred: torch.Tensor, scale_depth: bool = False, mode: str = "bilinear"
+        self, pred: torch.Tensor, scale_depth: bool | None = None, mode: str = "bilinear"
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Warp a prediction made on the augmented view back to the original frame.
 
@@ -90,7 +94,8 @@ class Record:
             scale_depth: model the zoom as a change of camera pose rather than of intrinsics
                 (supplement Table 7): a zoom-in by ``s`` shows the scene as if ``s`` times
                 closer, so the undone depth is divided by the undo warp's own zoom ``1/s``,
-                i.e. multiplied by ``s``. Default False: depth values are left alone.
+                i.e. multiplied by ``s``. Default (None): as the pipeline's ``scale_depth`` (False
+                unless set), so depth values are left alone.
             mode: ``"bilinear"`` (default) or ``"nearest"``.
 
         Returns:
@@ -104,6 +109,8 @@ class Record:
         self._check_pred(pred, mode)
         work = pred if pred.dtype in (torch.float32, torch.float64) else pred.float()
         out, valid = Fn.warp_with_valid(work, self._theta, self._groups, mode=mode, padding_mode="border")
+        if scale_depth is None:
+            scale_depth = bool(self.options.get("scale_depth", False))
         if scale_depth:
             out = out * self.zoom.to(out.device, out.dtype)[:, None, None, None]
         return out.to(pred.dtype), valid
@@ -144,12 +151,15 @@ class Record:
         """Inverse of :meth:`to_dict`."""
         if not isinstance(d, dict) or d.get("version") != 1:
             raise ValueError("record dict must come from Record.to_dict() (version 1)")
-        ops = tuple(
-            OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
-                     dict(o.get("settings", {})))
-            for o in d["ops"]
-        )
-        return Record(tuple(d["size"]), _tensor_from_json(d["matrix"]), ops, dict(d.get("options", {})))
+        try:
+            ops = tuple(
+                OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
+                         dict(o.get("settings", {})))
+                for o in d["ops"]
+            )
+            return Record(tuple(d["size"]), _tensor_from_json(d["matrix"]), ops, dict(d.get("options", {})))
+        except (KeyError, TypeError, AttributeError, RuntimeError) as e:
+            raise ValueError(f"record dict is malformed ({type(e).__name__}: {e}); it must come from Record.to_dict()") from None
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Record):

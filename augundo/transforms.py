@@ -117,7 +117,6 @@ class Contrast(ColourTransform):
     """Blend with the image's mean luma (CON), as torchvision's adjust_contrast. ``factor`` >= 0."""
 
     code, param, identity = "CON", "factor", 1.0
-    needs_mean: ClassVar[bool] = True
 
     def __init__(self, factor: tuple[float, float] = (0.5, 1.5), p: float = 0.5) -> None:
         super().__init__(_check_range("factor", factor, 0.0), p)
@@ -177,8 +176,7 @@ class Gamma(ImageTransform):
 
     def apply(self, image, params, inplace=False):
         g = params["gamma"].to(image.device, image.dtype)[:, None, None, None]
-        out = image.clamp_(0.0, 1.0) if inplace else image.clamp(0.0, 1.0)
-        return out.pow_(g)
+        return image.pow_(g) if inplace else image.pow(g)  # input is in [0, 1]: every op before clamps
 
 
 class GaussianNoise(ImageTransform):

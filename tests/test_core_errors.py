@@ -315,3 +315,20 @@ def test_replay_with_differently_configured_pipeline(other) -> None:
         assert "record" in str(e)
         return
     assert torch.equal(replayed["image"], out["image"]), "replay silently differs from the recorded call"
+
+
+def test_malformed_record_dict_names_the_record() -> None:
+    raises_naming("record", augundo.Record.from_dict, {"version": 1})
+    raises_naming("record", augundo.Record.from_dict, {"version": 1, "size": [4, 4], "matrix": 3, "ops": []})
+
+
+def test_record_with_a_bad_matrix_names_it() -> None:
+    raises_naming("matrix", augundo.Record, (4, 4), torch.eye(3))
+
+
+def test_pipeline_of_a_single_transform_names_transforms() -> None:
+    raises_naming("transforms", augundo.Pipeline, augundo.HorizontalFlip())
+
+
+def test_wrap_with_a_bad_device_names_device() -> None:
+    raises_naming("device", augundo.wrap, [], augundo.preset("standard"), device="gpu")

@@ -572,7 +572,12 @@ def test_scale_depth_multiplies_by_zoom() -> None:
     pred = torch.full((B, 1, H, W), 2.0)
     undone, valid = record.undo(pred, scale_depth=True)
     assert torch.allclose(undone[valid], torch.tensor(2.5))
-    undone, valid = record.undo(pred)  # default leaves values alone
+    undone, valid = record.undo(pred)  # default follows the pipeline's scale_depth=True
+    assert torch.allclose(undone[valid], torch.tensor(2.5))
+    undone, valid = record.undo(pred, scale_depth=False)  # explicit: values left alone
+    assert torch.allclose(undone[valid], torch.tensor(2.0))
+    _, plain_record = augundo.Pipeline([ResizeUp((1.25, 1.25), p=1.0)])(batch, generator=0)
+    undone, valid = plain_record.undo(pred)  # a plain pipeline's records leave values alone
     assert torch.allclose(undone[valid], torch.tensor(2.0))
 
 

@@ -1,4 +1,4 @@
-"""The documentation's code blocks run: every `>>>` example in docs/augundo.md must hold."""
+"""The documentation's code blocks run: every `>>>` example of these pages must hold."""
 from __future__ import annotations
 
 import doctest
@@ -9,8 +9,9 @@ import pytest
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
-@pytest.mark.parametrize("page", ["augundo.md"])
+@pytest.mark.parametrize("page", ["augundo.md", "metrics.md"])
 def test_doc_examples_run(page: str) -> None:
-    result = doctest.testfile(str(DOCS / page), module_relative=False, optionflags=doctest.ELLIPSIS)
+    flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+    result = doctest.testfile(str(DOCS / page), module_relative=False, optionflags=flags)
     assert result.attempted > 5, f"{page} lost its examples"
     assert result.failed == 0

@@ -22,7 +22,6 @@ from integrations.sc_depth.metrics import (
     write_kitti_poses,
 )
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "metrics.md"
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -423,8 +422,6 @@ def test_plot_depth_comparison(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------- docs
-def test_doctests_in_module_and_docs():
-    assert doctest.testmod(M, raise_on_error=False).failed == 0
-    assert DOCS.is_file()
-    result = doctest.testfile(str(DOCS), module_relative=False, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.failed == 0 and result.attempted >= 5
+def test_doctests_in_module():  # docs/metrics.md runs in tests/test_docs.py
+    result = doctest.testmod(M, raise_on_error=False)
+    assert result.failed == 0 and result.attempted > 0

@@ -118,16 +118,22 @@ def test_every_mode_trains_and_writes_its_run(world, tmp_path, mode):
     ckpt = torch.load(run / "last.pt", weights_only=False)
     assert ckpt["step"] == 2 and {"depth_net", "pose_net", "optimizer", "aug_rng"} <= set(ckpt)
     assert (run / "best.pt").exists()  # validation on val (with ground truth) ran at step 2
-    if mode == "augundo":
-        assert all(float(r["valid_frac"]) <= 1 for r in rows)
+    fractions = [float(r["valid_frac"]) for r in rows]
+    if mode == "augundo":  # kitti-mono rotates and translates: some original pixels go unseen
+        assert all(0 < f <= 1 for f in fractions) and min(fractions) < 1
+    else:
+        assert fractions == [1.0, 1.0]
 
 
 def test_training_changes_the_weights(world, tmp_path):
     t = Trainer(opts(world, tmp_path / "w"))
-    before = {k: v.clone() for k, v in t.depth_net.state_dict().items()}
+    nets = {"depth": t.depth_net, "pose": t.pose_net}
+    before = {n: {k: p.detach().clone() for k, p in net.named_parameters()} for n, net in nets.items()}
     t.train_step(next(t.batches()))
-    changed = [k for k, v in t.depth_net.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])]
-    assert len(changed) > 10
+    for n, net in nets.items():  # parameters only: BatchNorm statistics move in any forward pass
+        params = dict(net.named_parameters())
+        changed = [k for k, p in params.items() if not torch.equal(p, before[n][k])]
+        assert len(changed) > 0.5 * len(params), (n, len(changed), len(params))
 
 
 def test_resume_equals_an_uninterrupted_run(world, tmp_path):
@@ -138,9 +144,12 @@ def test_resume_equals_an_uninterrupted_run(world, tmp_path):
     a, b = read_log(full), read_log(part)
     assert [r["step"] for r in b] == ["1", "2", "3", "4"]  # each step once across the resume
     assert [r["loss"] for r in a] == [r["loss"] for r in b]
-    sa = torch.load(full / "last.pt", weights_only=False)["depth_net"]
-    sb = torch.load(part / "last.pt", weights_only=False)["depth_net"]
-    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    ca, cb = (torch.load(r / "last.pt", weights_only=False) for r in (full, part))
+    for net in ("depth_net", "pose_net"):
+        assert all(torch.equal(ca[net][k], cb[net][k]) for k in ca[net])
+    sa, sb = ca["optimizer"]["state"], cb["optimizer"]["state"]
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"]) for i in sa)
+    assert torch.equal(ca["aug_rng"], cb["aug_rng"])
 
 
 def test_resume_drops_log_rows_past_the_checkpoint(world, tmp_path):
@@ -158,14 +167,15 @@ def test_checkpoint_is_written_atomically(world, tmp_path, monkeypatch):
     good = (run / "last.pt").read_bytes()
     t = Trainer(opts(world, run, steps=2, resume=True))
 
-    def boom(obj, path, *a, **k):
-        Path(path).write_bytes(b"half")
+    def boom(obj, f, *a, **k):
+        f.write(b"half")
         raise OSError("disk full")
 
     monkeypatch.setattr(torch, "save", boom)
     with pytest.raises(OSError):
         t.save("last.pt")
-    assert (run / "last.pt").read_bytes() == good
+    assert (run / "last.pt").read_bytes() == good  # the old checkpoint survives whole
+    assert not list(run.glob("*.tmp"))  # and no temp file is left behind
 
 
 def test_non_finite_loss_skips_then_stops(world, tmp_path, monkeypatch):
@@ -236,6 +246,15 @@ def test_bad_scene_gets_an_error_naming_the_file(world, tmp_path, capsys, case, 
     assert needle in err and "s0" in err
 
 
+def test_resume_refuses_changed_options(world, tmp_path, capsys):
+    run = tmp_path / "r"
+    train(opts(world, run, steps=1))
+    config = (run / "config.json").read_text()
+    with pytest.raises(ValueError, match="batch_size"):
+        train(opts(world, run, steps=2, batch_size=1, resume=True))
+    assert (run / "config.json").read_text() == config  # a resumed run keeps its config
+
+
 def test_existing_run_needs_resume(world, tmp_path):
     run = tmp_path / "done"
     train(opts(world, run, steps=1))
@@ -283,14 +302,35 @@ def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
 # ---------------------------------------------------------------- DDP
 
 
-def test_two_cpu_processes_with_torchrun(world, tmp_path):
-    run = tmp_path / "ddp"
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _torchrun(world: Path, run: Path, steps: int, *extra: str) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-           "-m", "integrations.sc_depth", "train", "--data", str(world), "--out", str(run), "--size", "64x96",
-           "--batch-size", "1", "--steps", "2", "--checkpoint-every", "1", "--val-every", "0", "--min-valid", "100",
-           "--max-frames", "8", "--no-progress"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "integrations.sc_depth", "train", "--data", str(world),
+           "--out", str(run), "--size", "64x96", "--batch-size", "1", "--steps", str(steps), "--aug", "augundo",
+           "--checkpoint-every", "2", "--val-every", "0", "--min-valid", "100", "--max-frames", "8",
+           "--no-progress", *extra]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert [r["step"] for r in read_log(run)] == ["1", "2"]  # rank 0 alone writes: each step once
-    assert torch.load(run / "last.pt", weights_only=False)["step"] == 2
+
+
+def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
+    """Two gloo ranks: rank 0 alone writes, replicas stay in sync (checked at the end of fit),
+    and a resumed two-process run equals an uninterrupted one (each rank's RNG state is kept)."""
+    full, part = tmp_path / "ddp_full", tmp_path / "ddp_part"
+    _torchrun(world, full, 4)
+    _torchrun(world, part, 2)
+    _torchrun(world, part, 4, "--resume")
+    a, b = read_log(full), read_log(part)
+    assert [r["step"] for r in b] == ["1", "2", "3", "4"]  # each step once
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    ckpt = torch.load(part / "last.pt", weights_only=False)
+    assert ckpt["step"] == 4 and ckpt["world_size"] == 2 and len(ckpt["aug_rng"]) == 2
+    assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently

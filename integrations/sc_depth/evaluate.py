@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from . import plots
@@ -72,6 +73,44 @@ def predict_sequence(depth_net, pose_net, frames: FrameDataset, device: torch.de
     return np.concatenate(depths), chain_relative_poses(np.concatenate(rel))
 
 
+def to_size(x: np.ndarray, size: tuple[int, int], image: bool = False) -> np.ndarray:
+    """Resize (N,H,W) depth through inverse depth (as SC-Depth's eval), or (N,3,H,W) images, bilinearly."""
+    if tuple(x.shape[-2:]) == tuple(size):
+        return x
+    t = torch.from_numpy(np.ascontiguousarray(x)).float()
+    if image:
+        return F.interpolate(t, size=tuple(size), mode="bilinear", align_corners=False).clamp(0, 1).numpy()
+    disp = F.interpolate(1.0 / t[:, None], size=tuple(size), mode="bilinear", align_corners=False)
+    return (1.0 / disp[:, 0]).numpy()
+
+
+def _odometry(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...]) -> dict:
+    """KITTI VO metrics of one sequence and its trajectory picture; an error entry if no segment fits."""
+    try:
+        m = odometry_metrics(gt, poses, lengths=lengths, step=10, align="scale")
+    except ValueError as e:
+        print(f"warning: {name}: no odometry metrics: {e}", file=sys.stderr)
+        return {"error": str(e)}
+    aligned, scale = align_trajectory(gt, poses, align="scale")
+    plots.plot_trajectories(out / f"trajectory_{name}.png", gt, aligned,
+                            f"{name}: t_rel {m['t_rel']:.1f}%, r_rel {m['r_rel']:.1f} deg/100m (pred x{scale:.3g})")
+    return m
+
+
+def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> dict:
+    """Depth metrics over all test frames (per-image means), also when sequences differ in GT size."""
+    if not gts:
+        return {}
+    if len({g.shape[-2:] for g in gts}) == 1:
+        return depth_metrics(np.concatenate(gts), np.concatenate(preds), min_depth=1e-3, max_depth=80.0,
+                             garg_crop=garg_crop)
+    parts = [depth_metrics(g, p, min_depth=1e-3, max_depth=80.0, garg_crop=garg_crop) for g, p in zip(gts, preds)]
+    n = np.array([m["n_images"] for m in parts], dtype=float)
+    counts = ("n_images", "n_skipped")
+    merged = {k: float(np.dot(n, [m[k] for m in parts]) / n.sum()) for k in parts[0] if k not in counts}
+    return {**merged, **{k: int(sum(m[k] for m in parts)) for k in counts}}
+
+
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, size: tuple[int, int] | None = None,
              garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4) -> dict:
@@ -84,27 +123,22 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     out.mkdir(parents=True, exist_ok=True)
     all_gt, all_pred, odometry = [], [], {}
     for name in names:
-        frames = FrameDataset(Path(data) / name, size=size)
+        frames = FrameDataset(Path(data) / name, size=size, native_depth=True)
         depth, poses = predict_sequence(depth_net, pose_net, frames, dev)
         write_kitti_poses(out / f"{name}.txt", poses)
         seq = frames.sequence
         if seq.depth is not None:
             gt = np.stack([frames[i]["depth"][0].numpy() for i in range(len(frames))])
+            depth = to_size(depth, gt.shape[-2:])  # SC-Depth's protocol: prediction resized to the GT
             all_gt.append(gt)
             all_pred.append(depth)
             pick = np.linspace(0, len(frames) - 1, picture_frames).round().astype(int)
-            plots.plot_depth_comparison(out / f"depth_{name}.png",
-                                        [frames[i]["image"].permute(1, 2, 0).numpy() for i in pick],
+            images = to_size(np.stack([frames[i]["image"].numpy() for i in pick]), gt.shape[-2:], image=True)
+            plots.plot_depth_comparison(out / f"depth_{name}.png", list(images.transpose(0, 2, 3, 1)),
                                         gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
         if seq.poses is not None:
-            odometry[name] = odometry_metrics(seq.poses, poses, lengths=vo_lengths, step=10, align="scale")
-            aligned, scale = align_trajectory(seq.poses, poses, align="scale")
-            plots.plot_trajectories(out / f"trajectory_{name}.png", seq.poses, aligned,
-                                    f"{name}: t_rel {odometry[name]['t_rel']:.1f}%, r_rel "
-                                    f"{odometry[name]['r_rel']:.1f} deg/100m (pred x{scale:.3g})")
-    result = {"depth": depth_metrics(np.concatenate(all_gt), np.concatenate(all_pred), min_depth=1e-3,
-                                     max_depth=80.0, garg_crop=garg_crop) if all_gt else {},
-              "odometry": odometry}
+            odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths)
+    result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry}
     (out / "metrics.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     return result
 
@@ -131,6 +165,8 @@ def main(argv: list[str]) -> int:
     if d:
         print(f"depth: abs_rel {d['abs_rel']:.4f}  sq_rel {d['sq_rel']:.4f}  rmse {d['rmse']:.3f}  a1 {d['a1']:.4f}")
     for name, m in result["odometry"].items():
+        if "error" in m:
+            continue
         print(f"{name}: t_rel {m['t_rel']:.2f}%  r_rel {m['r_rel']:.2f} deg/100m  ate {m['ate']:.3f} m")
     print(f"wrote {Path(a.out) / 'metrics.json'}")
     return 0

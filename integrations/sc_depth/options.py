@@ -113,6 +113,15 @@ def parse_train(argv: list[str]) -> TrainOptions:
         problems.append("--batch-size must be >= 1")
     if opts.checkpoint_every < 1:
         problems.append("--checkpoint-every must be >= 1")
+    for flag, value, low in (("--num-scales", opts.num_scales, 1), ("--val-frames", opts.val_frames, 1),
+                             ("--max-bad-steps", opts.max_bad_steps, 1), ("--workers", opts.workers, 0),
+                             ("--min-valid", opts.min_valid, 0), ("--val-every", opts.val_every, 0)):
+        if value < low:
+            problems.append(f"{flag} must be >= {low}, got {value}")
+    if opts.num_scales > 4:
+        problems.append(f"--num-scales must be <= 4 (the decoder's scales), got {opts.num_scales}")
+    if not opts.lr > 0:
+        problems.append(f"--lr must be > 0, got {opts.lr}")
     if opts.max_frames is not None and opts.max_frames < 3:
         problems.append("--max-frames must be >= 3 (a triplet needs 3 frames)")
     if opts.pretrained is not None and not Path(opts.pretrained).is_file():

@@ -16,6 +16,8 @@ gradients averaged with one all-reduce per step, rank 0 alone writes.
 from __future__ import annotations
 
 import csv
+import io
+import json
 import math
 import os
 import sys
@@ -31,7 +33,6 @@ from torch.utils.data import DataLoader, DistributedSampler
 import augundo
 
 from .data import FrameDataset, TripletDataset, read_split
-from .geometry import pose_vec2mat
 from .losses import LossWeights, total_loss
 from .metrics import depth_metrics
 from .modes import Snippet, Views, make_views
@@ -100,7 +101,7 @@ class Trainer:
         self.depth_net.train()
         self.pose_net.train()
         # BatchNorm running statistics move in the forward pass; keep them to undo a skipped step
-        buffers = [b.detach().clone() for net in (self.depth_net, self.pose_net) for b in net.buffers()]
+        buffers = [b.detach().clone() for net in self._nets() for b in net.buffers()]
         views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device), self.pipe, self.aug_generator)
         depths, valids = self.predict_depths(views)
         poses, poses_inv = self.predict_poses(views)
@@ -110,7 +111,7 @@ class Trainer:
             dist.all_reduce(finite, op=dist.ReduceOp.MIN)
         self.optimizer.zero_grad(set_to_none=True)
         if finite.item() < 1:
-            for b, saved in zip((b for net in (self.depth_net, self.pose_net) for b in net.buffers()), buffers):
+            for b, saved in zip((b for net in self._nets() for b in net.buffers()), buffers):
                 b.copy_(saved)
             self.bad_in_a_row += 1
             warnings.warn(f"step {self.step + 1}: non-finite loss ({loss.item()}), step skipped", RuntimeWarning)
@@ -152,34 +153,56 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
 
+    # options that may change on --resume; every other option must match the checkpoint's
+    RESUMABLE = frozenset({"steps", "resume", "progress", "workers", "device", "checkpoint_every", "val_every",
+                           "val_frames", "max_bad_steps"})
+
+    def _rng_states(self) -> dict:
+        """This rank's RNG states; under torchrun, every rank's (a collective: all ranks call it)."""
+        mine = {"aug_rng": self.aug_generator.get_state(), "torch_rng": torch.get_rng_state()}
+        if self.world == 1:
+            return mine
+        everyone = [None] * self.world
+        dist.all_gather_object(everyone, mine)
+        return {k: [r[k] for r in everyone] for k in mine}
+
     def state(self) -> dict:
         return {
             "depth_net": self.depth_net.state_dict(), "pose_net": self.pose_net.state_dict(),
             "optimizer": self.optimizer.state_dict(), "step": self.step, "best_abs_rel": self.best,
-            "aug_rng": self.aug_generator.get_state(), "torch_rng": torch.get_rng_state(),
+            **self._rng_states(), "world_size": self.world,
             "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "options": asdict(self.opts),
         }
 
     def save(self, name: str, weights_only: bool = False) -> None:
-        """Write RUN/name atomically (temp file + rename); ``weights_only`` drops optimiser and RNG states."""
+        """Write RUN/name atomically (temp file, fsync, rename); ``weights_only`` keeps just the weights.
+
+        Called on every rank (gathering the RNG states is collective); rank 0 alone writes.
+        """
+        state = self.state() if not weights_only else {
+            "depth_net": self.depth_net.state_dict(), "pose_net": self.pose_net.state_dict(),
+            "step": self.step, "best_abs_rel": self.best, "options": asdict(self.opts)}
         if self.rank == 0:
-            state = self.state()
-            if weights_only:
-                state = {k: state[k] for k in ("depth_net", "pose_net", "step", "best_abs_rel", "options")}
-            path = self.out / name
-            tmp = path.with_suffix(".pt.tmp")
-            torch.save(state, tmp)
-            os.replace(tmp, path)  # atomic: a crash never leaves a half-written checkpoint
+            _atomic_write(self.out / name, lambda f: torch.save(state, f))
 
     def load(self, path: Path) -> None:
-        ckpt = torch.load(path, map_location=self.device, weights_only=False)
+        """Continue from a last.pt: weights, optimiser, step, every RNG state (this rank's)."""
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)  # RNG states must stay on the CPU
+        changed = sorted(k for k, v in asdict(self.opts).items()
+                         if k not in self.RESUMABLE and _jsonish(ckpt["options"].get(k)) != _jsonish(v))
+        if changed:
+            raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
+        if int(ckpt.get("world_size", 1)) != self.world:
+            raise ValueError(f"--resume: {path} was written by {ckpt.get('world_size', 1)} process(es), "
+                             f"this run has {self.world}")
         self.depth_net.load_state_dict(ckpt["depth_net"])
         self.pose_net.load_state_dict(ckpt["pose_net"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.step, self.best = int(ckpt["step"]), float(ckpt["best_abs_rel"])
-        self.aug_generator.set_state(ckpt["aug_rng"])
-        torch.set_rng_state(ckpt["torch_rng"])
+        pick = (lambda v: v[self.rank]) if self.world > 1 else (lambda v: v)
+        self.aug_generator.set_state(pick(ckpt["aug_rng"]))
+        torch.set_rng_state(pick(ckpt["torch_rng"]))
         if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
 
@@ -253,7 +276,7 @@ class Trainer:
 
     def _check_replicas_in_sync(self) -> None:
         """Every rank must end with the same weights (gradients were averaged); fail loudly if not."""
-        params = [p for net in (self.depth_net, self.pose_net) for p in net.parameters()]
+        params = [p for net in self._nets() for p in net.parameters()]
         checksum = torch.stack([p.detach().double().sum() for p in params]).to(self.device)
         gathered = [torch.empty_like(checksum) for _ in range(self.world)]
         dist.all_gather(gathered, checksum)
@@ -291,15 +314,38 @@ class _Log:
             return self.start()
         with self.path.open(newline="") as f:
             rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-        with self.path.open("w", newline="") as f:
-            w = csv.DictWriter(f, LOG_FIELDS)
+
+        def write(f):
+            text = io.StringIO()
+            w = csv.DictWriter(text, LOG_FIELDS)
             w.writeheader()
             w.writerows(rows)
+            f.write(text.getvalue().encode())
+
+        _atomic_write(self.path, write)  # a crash here never loses the log
 
     def write(self, row: dict) -> None:
         if self.active:
             with self.path.open("a", newline="") as f:
                 csv.DictWriter(f, LOG_FIELDS).writerow({k: row.get(k, "") for k in LOG_FIELDS})
+
+
+def _atomic_write(path: Path, write) -> None:
+    """``write(binary file)`` into a temp file beside ``path``, fsync, rename over ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)  # atomic: a crash never leaves a half-written file
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _jsonish(v):
+    """Options compared as they are stored (tuples become lists)."""
+    return json.loads(json.dumps(v))
 
 
 def _init_distributed(device: str) -> tuple[int, int]:
@@ -354,7 +400,7 @@ def prepare_run(opts: TrainOptions) -> None:
     if not opts.resume and out.exists() and any(out.glob("*.pt")):
         raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
     out.mkdir(parents=True, exist_ok=True)
-    if int(os.environ.get("RANK", "0")) == 0:
+    if int(os.environ.get("RANK", "0")) == 0 and not opts.resume:  # a resumed run keeps its config
         opts.save(out / "config.json")
 
 

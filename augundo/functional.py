@@ -128,25 +128,43 @@ class ExactGroups:
 # --------------------------------------------------------------------------- warps
 
 
-def _grid_terms(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device):
+def _grid_terms(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device,
+                row_coefficient: bool = False):
     """Per plane k: the row term ``a_k u`` (B,1,w) and column term ``b_k v + c_k`` (B,h,1).
 
     An affine grid is ``x_src = a u + b v + c``: a row term plus a column term, so it is built
     by broadcasting two small tensors instead of a (B, h*w, 3) x (B, 3, 2) product.
+    With ``row_coefficient`` the first element is ``a_k`` itself, (B,1,1).
     """
     h, w = size
     t = theta[:, :2, :].to(device, dtype)
     u = (torch.arange(w, device=device, dtype=dtype) * 2 + 1) / w - 1
     v = (torch.arange(h, device=device, dtype=dtype) * 2 + 1) / h - 1
-    return [(t[:, k, 0, None, None] * u, t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None]) for k in range(2)]
+    return [(t[:, k, 0, None, None] if row_coefficient else t[:, k, 0, None, None] * u,
+             t[:, k, 1, None, None] * v[:, None] + t[:, k, 2, None, None]) for k in range(2)]
 
 
-def affine_grid_xy(
-    theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The two coordinate planes (B,h,w) of :func:`affine_grid`, each contiguous."""
-    (rx, cx), (ry, cy) = _grid_terms(theta, size, dtype, device)
-    return rx + cx, ry + cy
+def inside_mask(theta: torch.Tensor, size: tuple[int, int], device: torch.device) -> torch.Tensor:
+    """(B,1,h,w) bool: where the grid of ``theta`` lies inside [-1, 1]^2 (the input's extent).
+
+    Each plane is ``a u + c(v)``, affine in the column coordinate u, so on every row the inside
+    points form one interval of u: ``lo(v) <= u <= hi(v)``. The mask is two comparisons against
+    per-row bounds instead of evaluating and testing both planes at every pixel. Computed in
+    float64, so it agrees with the float32 grid up to rounding at the very edge, where border
+    padding makes the sample the edge pixel anyway.
+    """
+    h, w = size
+    u = (torch.arange(w, device=device, dtype=torch.float64) * 2 + 1) / w - 1
+    lo = torch.full((theta.shape[0], h, 1), -torch.inf, dtype=torch.float64, device=device)
+    hi = torch.full_like(lo, torch.inf)
+    for (a, col) in _grid_terms(theta, size, torch.float64, device, row_coefficient=True):
+        a = a.expand_as(col)  # (B,h,1)
+        safe = torch.where(a == 0, 1.0, a)
+        left, right = (-1 - col) / safe, (1 - col) / safe
+        lo_k = torch.where(a > 0, left, torch.where(a < 0, right, torch.where(col.abs() <= 1, -torch.inf, torch.inf)))
+        hi_k = torch.where(a > 0, right, torch.where(a < 0, left, torch.where(col.abs() <= 1, torch.inf, -torch.inf)))
+        lo, hi = torch.maximum(lo, lo_k), torch.minimum(hi, hi_k)
+    return ((u >= lo) & (u <= hi)).unsqueeze(1)
 
 
 def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -221,13 +239,8 @@ def warp_with_valid(
     ix = torch.as_tensor(sub_idx, device=dev)
     sub = x if len(sub_idx) == b else x[ix]
     th = theta if len(sub_idx) == b else theta[sub_idx]
-    inside = None
-    if need_valid:  # contiguous planes make the mask cheap; stacking them costs one copy
-        gx, gy = affine_grid_xy(th, (h, w), x.dtype, dev)
-        grid = torch.stack((gx, gy), -1)
-        inside = (torch.maximum(gx.abs(), gy.abs()) <= 1).unsqueeze(1)
-    else:
-        grid = affine_grid(th, (h, w), x.dtype, dev)
+    grid = affine_grid(th, (h, w), x.dtype, dev)
+    inside = inside_mask(th, (h, w), dev) if need_valid else None
     warped = F.grid_sample(sub, grid, mode=mode, padding_mode=padding_mode, align_corners=False)
     if whole:
         out, valid = warped, inside

@@ -85,18 +85,15 @@ def sc_depth_standard_matrix(batch: int, size: tuple[int, int], generator: torch
     ``(int(H sy), int(W sx))`` and cropped back to H x W at a random integer offset.
     """
     h, w = size
-    flip = torch.rand(batch, generator=generator, dtype=torch.float64) < 0.5
+    flip = augundo.HorizontalFlip(p=0.5)
+    flip_matrix = flip.matrix(flip.sample(batch, generator), size)  # the library's own flip
     s = 1 + 0.15 * torch.rand(batch, 2, generator=generator, dtype=torch.float64)
     sw, sh = (w * s[:, 0]).floor(), (h * s[:, 1]).floor()
     ox = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sw - w + 1)).floor()
     oy = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sh - h + 1)).floor()
-    m = Fn.eye(batch)
-    m[:, 0, 0] = torch.where(flip, -1.0, 1.0)
-    m[:, 0, 2] = torch.where(flip, float(w), 0.0)
-    scale_crop = Fn.eye(batch)
-    scale_crop[:, 0, 0], scale_crop[:, 1, 1] = sw / w, sh / h
-    scale_crop[:, 0, 2], scale_crop[:, 1, 2] = -ox, -oy
-    return scale_crop @ m
+    scale = Fn.eye(batch)
+    scale[:, 0, 0], scale[:, 1, 1] = sw / w, sh / h
+    return Fn.translation(-ox, -oy) @ scale @ flip_matrix  # resize, then crop at (ox, oy)
 
 
 def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:

@@ -11,8 +11,9 @@ frame before the loss, so the loss uses the original images, sparse depth and in
     >>> pred.shape, valid.shape, valid.dtype
     (torch.Size([2, 1, 32, 112]), torch.Size([2, 1, 32, 112]), torch.bool)
 """
+from . import geometry
 from .loader import wrap
-from .pipeline import Pipeline
+from .pipeline import Pipeline, apply_matrix
 from .presets import PRESETS, preset
 from .record import OpRecord, Record
 from .transforms import (
@@ -29,6 +30,7 @@ from .transforms import (
     PatchRemoval,
     PointRemoval,
     PointTransform,
+    Resize,
     ResizeDown,
     ResizeUp,
     Rotate,
@@ -37,12 +39,14 @@ from .transforms import (
     Translate,
     VerticalFlip,
 )
+from .tta import TTAResult, tta
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CODES", "PRESETS", "Brightness", "ColourTransform", "Contrast", "Gamma", "GaussianNoise",
     "GeometricTransform", "HorizontalFlip", "Hue", "ImageTransform", "OpRecord", "PatchRemoval",
-    "Pipeline", "PointRemoval", "PointTransform", "Record", "ResizeDown", "ResizeUp", "Rotate",
-    "Saturation", "Transform", "Translate", "VerticalFlip", "preset", "wrap",
+    "Pipeline", "PointRemoval", "PointTransform", "Record", "Resize", "ResizeDown", "ResizeUp", "Rotate",
+    "Saturation", "TTAResult", "Transform", "Translate", "VerticalFlip", "apply_matrix", "geometry", "preset",
+    "tta", "wrap",
 ]

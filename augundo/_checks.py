@@ -3,7 +3,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
 import torch
+
+# Antialiased resizes overshoot [0, 1] by a few ulps; images this close are clamped, not refused.
+IMAGE_SLACK = 1e-6
 
 
 def _tensor(name: str, x: object) -> torch.Tensor:
@@ -14,30 +18,55 @@ def _tensor(name: str, x: object) -> torch.Tensor:
     return x
 
 
-def _finite_range(name: str, x: torch.Tensor, low: float | None, high: float | None) -> None:
+def show(value: float, dtype: torch.dtype) -> str:
+    """A value at the full precision of its dtype: the shortest text that reads back the same."""
+    if dtype == torch.float64:
+        return repr(float(value))
+    return str(np.float32(value))  # float32, and float16/bfloat16 (exactly representable in float32)
+
+
+def _extremes(name: str, x: torch.Tensor) -> tuple[float, float]:
     if x.numel() == 0:
         raise ValueError(f"{name} is empty (shape {tuple(x.shape)})")
     lo, hi = torch.aminmax(x.detach())
-    lo, hi = float(lo), float(hi)  # one host sync for both
+    lo, hi = float(lo), float(hi)  # one synchronising copy for both
     if lo != lo or hi != hi or hi == float("inf") or lo == float("-inf"):
         raise ValueError(f"{name} contains NaN or inf")
+    return lo, hi
+
+
+def _finite_range(name: str, x: torch.Tensor, low: float | None, high: float | None) -> tuple[float, float]:
+    lo, hi = _extremes(name, x)
     if low is not None and lo < low:
-        raise ValueError(f"{name} must be >= {low}, found {lo:g}")
+        raise ValueError(f"{name} must be >= {low}, found {show(lo, x.dtype)}")
     if high is not None and hi > high:
-        raise ValueError(f"{name} must be <= {high}, found {hi:g}")
+        raise ValueError(f"{name} must be <= {high}, found {show(hi, x.dtype)}")
+    return lo, hi
 
 
-def check_batch(batch: object) -> tuple[int, int, int]:
-    """Validate a batch dict; returns (B, H, W)."""
+def _check_image(image: object) -> torch.Tensor:
+    """The image, clamped to [0, 1] when it overshoots by at most IMAGE_SLACK (a new tensor then)."""
+    image = _tensor("image", image)
+    if image.ndim != 4 or image.shape[1] != 3:
+        raise ValueError(f"image must be (B,3,H,W), got shape {tuple(image.shape)}")
+    lo, hi = _extremes("image", image)
+    if lo < -IMAGE_SLACK:
+        raise ValueError(f"image must be >= 0.0 (values down to -{IMAGE_SLACK:g} are clamped), found {show(lo, image.dtype)}")
+    if hi > 1.0 + IMAGE_SLACK:
+        raise ValueError(f"image must be <= 1.0 (values up to 1 + {IMAGE_SLACK:g} are clamped), found {show(hi, image.dtype)}")
+    if lo < 0.0 or hi > 1.0:
+        image = image.clamp(0.0, 1.0)
+    return image
+
+
+def check_batch(batch: object) -> tuple[dict, tuple[int, int, int]]:
+    """Validate a batch dict; returns (batch, (B, H, W)), the batch with its image clamped if needed."""
     if not isinstance(batch, Mapping):
         raise TypeError(f"batch must be a dict of tensors, got {type(batch).__name__}")
     if "image" not in batch:
         raise ValueError(f"batch must contain 'image', got keys {sorted(batch)}")
-    image = _tensor("image", batch["image"])
-    if image.ndim != 4 or image.shape[1] != 3:
-        raise ValueError(f"image must be (B,3,H,W), got shape {tuple(image.shape)}")
+    image = _check_image(batch["image"])
     b, _, h, w = image.shape
-    _finite_range("image", image, 0.0, 1.0)
     for key in ("sparse_depth", "depth"):
         if key in batch:
             d = _tensor(key, batch[key])
@@ -51,4 +80,24 @@ def check_batch(batch: object) -> tuple[int, int, int]:
         if k.shape != (b, 3, 3):
             raise ValueError(f"intrinsics must be (B,3,3) = {(b, 3, 3)} to match image, got {tuple(k.shape)}")
         _finite_range("intrinsics", k, None, None)
-    return b, h, w
+    if image is not batch["image"]:
+        batch = {**batch, "image": image}
+    return dict(batch) if not isinstance(batch, dict) else batch, (b, h, w)
+
+
+def check_extra(batch: Mapping, extra: Mapping[str, str], b: int, size: tuple[int, int]) -> None:
+    """The pipeline's ``extra`` keys: present, tensors, (B,C,H,W) or (B,T,C,H,W) at the image's size."""
+    for key, kind in extra.items():
+        if key not in batch:
+            raise ValueError(f"extra key {key!r} ({kind}) is not in the batch, which has {sorted(batch)}")
+        x = batch[key]
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"{key} must be a torch.Tensor, got {type(x).__name__}")
+        if x.ndim not in (4, 5) or x.shape[0] != b or tuple(x.shape[-2:]) != tuple(size):
+            raise ValueError(f"{key} must be (B,C,H,W) or (B,T,C,H,W) with B={b}, H x W = {size[0]}x{size[1]}, "
+                             f"got {tuple(x.shape)}")
+        if kind == "sparse" and x.ndim == 5:
+            raise ValueError(f"{key}: a sparse map must be (B,1,H,W), got {tuple(x.shape)}")
+        if kind != "label":
+            _tensor(key, x)
+            _finite_range(key, x, 0.0 if kind in ("depth", "sparse") else None, None)

@@ -59,6 +59,8 @@ class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
     ) -> None:
         if not isinstance(pipe, Pipeline):
             raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
+        if not isinstance(loader, Iterable) or isinstance(loader, (str, bytes, Mapping)):
+            raise TypeError(f"loader must be an iterable of batches (a DataLoader, a list), got {type(loader).__name__}")
         self.loader, self.pipe, self.keys = loader, pipe, tuple(keys) if keys is not None else None
         try:
             self.device = torch.device(device) if device is not None else None

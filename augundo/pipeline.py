@@ -1,12 +1,13 @@
 """Pipeline: draws every transform's parameters, composes them, applies them once; replays.
 
 Order of work (supplement Algorithm 1): photometric and occlusion ops act on the image in the
-original frame, in the order they are listed (consecutive colour ops are fused into one 3x3
-matrix + offset per sample and clamped once); point removal acts on the sparse points; then
-all geometric ops of a sample, composed into one matrix ``A = A_n ... A_1``, move everything
-once: the image by one bilinear ``grid_sample`` (index ops for identity/flips), sparse points
-by a nearest-wins scatter, dense depth by nearest sampling, intrinsics by
-``K' = T(-1/2) A T(1/2) K``.
+original frame, in the order they are listed (each colour op as torchvision defines it, clamped
+to [0, 1] after every op); point removal acts on the sparse points; then all geometric ops of a
+sample, composed into one matrix ``A = A_n ... A_1``, move everything once: the image by one
+bilinear ``grid_sample`` (index ops for identity/flips), sparse points by a scatter that never
+interpolates, dense depth and labels by nearest sampling, intrinsics by
+``K' = T(-1/2) A T(1/2) K``. :func:`apply_matrix` does the geometric part with a matrix you
+already have.
 """
 from __future__ import annotations
 
@@ -15,17 +16,15 @@ from collections.abc import Mapping, Sequence
 
 import torch
 
-from . import functional as Fn
-from ._checks import check_batch
-from .record import OpRecord, Record
+from ._checks import check_batch, check_extra
+from .record import COLLISIONS, KINDS, OpRecord, Record
 from .transforms import (
-    ColourTransform,
-    Contrast,
     GeometricTransform,
     ImageTransform,
     Params,
     PointTransform,
     Transform,
+    is_integer,
 )
 
 _PADDINGS = ("zeros", "border", "reflection")
@@ -39,23 +38,52 @@ def make_generator(generator: torch.Generator | int | None) -> torch.Generator:
         return generator
     if generator is None:
         generator = secrets.randbits(62)  # fresh entropy, no global RNG state touched
-    if isinstance(generator, bool) or not isinstance(generator, int):
+    if not is_integer(generator):
         raise TypeError(f"generator must be a torch.Generator, an int seed or None, got {type(generator).__name__}")
     if not 0 <= generator < 2**63:
         raise ValueError(f"generator seed must be in [0, 2**63), got {generator}")
-    return torch.Generator().manual_seed(generator)
+    return torch.Generator().manual_seed(int(generator))
+
+
+def _check_options(image_padding: str, scale_depth: bool, extra: Mapping[str, str] | None,
+                   sparse_collisions: str) -> dict[str, str]:
+    if image_padding not in _PADDINGS:
+        raise ValueError(f"image_padding must be one of {_PADDINGS}, got {image_padding!r}")
+    if not isinstance(scale_depth, bool):
+        raise TypeError(f"scale_depth must be True or False, got {scale_depth!r}")
+    if sparse_collisions not in COLLISIONS:
+        raise ValueError(f"sparse_collisions must be one of {COLLISIONS}, got {sparse_collisions!r}")
+    if extra is None:
+        return {}
+    if not isinstance(extra, Mapping):
+        raise TypeError(f"extra must map batch keys to kinds, e.g. {{'valid': 'label'}}, got {type(extra).__name__}")
+    for key, kind in extra.items():
+        if key in ("image", "sparse_depth", "depth", "intrinsics"):
+            raise ValueError(f"extra key {key!r} is handled by the pipeline already; name only other keys")
+        if kind not in KINDS:
+            raise ValueError(f"extra[{key!r}] must be one of {KINDS}, got {kind!r}")
+    return dict(extra)
 
 
 class Pipeline:
-    """A list of transforms applied as one fused, batched, recorded augmentation.
+    """A list of transforms applied as one batched, recorded augmentation.
 
     Args:
         transforms: the transforms, in order (see :mod:`augundo.transforms`).
         image_padding: how the image is filled outside the original view:
             ``"border"`` (default, the released AugUndo scripts' ``edge``), ``"zeros"`` or
             ``"reflection"``. Sparse and dense depth are always filled with 0 (no point).
-        scale_depth: also divide sparse/dense input depth by the zoom ``s`` (camera-pose
-            modelling, supplement Table 7). Default False (a zoom is a change of intrinsics).
+        scale_depth: the camera-motion model of the zoom (supplement Table 7): depth is divided
+            by the zoom ``s`` and the intrinsics keep their focal length (see
+            :meth:`Record.intrinsics`). Default False (a zoom is a change of intrinsics).
+        extra: other keys of the batch that go through the same geometry, with their kind:
+            ``"image"``, ``"depth"``, ``"label"`` or ``"sparse"`` (see :meth:`Record.apply`),
+            e.g. ``{"valid_map": "label", "ref_images": "image"}``. Tensors are (B,C,h,w) or
+            (B,T,C,h,w). Geometry only: colour and occlusion ops act on ``"image"`` alone.
+            Keys not named pass through untouched.
+        sparse_collisions: what happens to a sparse point whose pixel is taken by a nearer
+            one: ``"neighbour"`` (default: the nearest free pixel of its 3x3 neighbourhood)
+            or ``"drop"``. Recorded in every record's options.
 
     Example:
         >>> import torch, augundo
@@ -70,7 +98,8 @@ class Pipeline:
     """
 
     def __init__(
-        self, transforms: Sequence[Transform], image_padding: str = "border", scale_depth: bool = False
+        self, transforms: Sequence[Transform], image_padding: str = "border", scale_depth: bool = False,
+        extra: Mapping[str, str] | None = None, sparse_collisions: str = "neighbour",
     ) -> None:
         if isinstance(transforms, Transform) or not isinstance(transforms, Sequence):
             raise TypeError(f"transforms must be a list of augundo transforms, got {type(transforms).__name__}")
@@ -78,11 +107,11 @@ class Pipeline:
         for t in transforms:
             if not isinstance(t, Transform):
                 raise TypeError(f"transforms must be augundo transforms, got {type(t).__name__}")
-        if image_padding not in _PADDINGS:
-            raise ValueError(f"image_padding must be one of {_PADDINGS}, got {image_padding!r}")
+        self.extra = _check_options(image_padding, scale_depth, extra, sparse_collisions)
         self.transforms = transforms
         self.image_padding = image_padding
-        self.scale_depth = bool(scale_depth)
+        self.scale_depth = scale_depth
+        self.sparse_collisions = sparse_collisions
 
     def __repr__(self) -> str:
         inner = ",\n  ".join(repr(t) for t in self.transforms)
@@ -94,7 +123,8 @@ class Pipeline:
     @property
     def options(self) -> dict:
         """The options that shape the output, as stored in each record."""
-        return {"image_padding": self.image_padding, "scale_depth": self.scale_depth}
+        return {"image_padding": self.image_padding, "scale_depth": self.scale_depth,
+                "sparse_collisions": self.sparse_collisions}
 
     @property
     def codes(self) -> list[str]:
@@ -108,32 +138,35 @@ class Pipeline:
         """Augment a batch.
 
         Args:
-            batch: ``"image"`` (B,3,H,W) float in [0,1]; optional ``"sparse_depth"`` (B,1,H,W)
-                (0 = no point), ``"depth"`` (B,1,H,W) (0 = invalid), ``"intrinsics"`` (B,3,3)
-                OpenCV convention. Other keys pass through untouched. Nothing is modified in place.
+            batch: ``"image"`` (B,3,H,W) float in [0,1] (values within 1e-6 outside are clamped);
+                optional ``"sparse_depth"`` (B,1,H,W) (0 = no point), ``"depth"`` (B,1,H,W)
+                (0 = invalid), ``"intrinsics"`` (B,3,3) OpenCV convention, and the ``extra``
+                keys. Other keys pass through untouched. Nothing is modified in place.
             generator: a CPU ``torch.Generator``, an int seed, or None for fresh entropy.
 
         Returns:
             ``(out, record)``: a new dict with the same keys and shapes, and the :class:`Record`.
         """
-        b, h, w = check_batch(batch)
+        batch, (b, h, w) = check_batch(batch)
+        check_extra(batch, self.extra, b, (h, w))
         g = make_generator(generator)
         params = [t.sample(b, g) for t in self.transforms]
         return self._apply(batch, params, (h, w))
 
     def replay(self, batch: Mapping[str, torch.Tensor], record: Record) -> dict[str, torch.Tensor]:
         """Apply exactly what ``record`` says to ``batch`` (bit for bit on the same device)."""
-        b, h, w = check_batch(batch)
+        batch, (b, h, w) = check_batch(batch)
+        check_extra(batch, self.extra, b, (h, w))
         if not isinstance(record, Record):
             raise TypeError(f"record must be an augundo.Record, got {type(record).__name__}")
         names = [type(t).__name__ for t in self.transforms]
         if [op.name for op in record.ops] != names:
             raise ValueError(f"record was made by transforms {[op.name for op in record.ops]}, not {names}")
         mine = [t.settings() for t in self.transforms]
-        if [op.settings for op in record.ops] != mine or record.options != self.options:
+        if [op.settings for op in record.ops] != mine or dict(record.options) != self.options:
             raise ValueError(f"record was made by a pipeline configured differently: settings "
-                             f"{[op.settings for op in record.ops]}, options {record.options}; this one has {mine}, "
-                             f"{self.options}")
+                             f"{[op.settings for op in record.ops]}, options {dict(record.options)}; this one has "
+                             f"{mine}, {self.options}")
         if record.batch_size != b or record.size != (h, w):
             raise ValueError(
                 f"batch is {b}x{h}x{w} but the record is for {record.batch_size}x{record.size[0]}x{record.size[1]}"
@@ -146,79 +179,98 @@ class Pipeline:
         self, batch: Mapping[str, torch.Tensor], params: list[Params], size: tuple[int, int]
     ) -> tuple[dict[str, torch.Tensor], Record]:
         b = batch["image"].shape[0]
-        matrix = Fn.eye(b)
+        ops = tuple(OpRecord(type(t).__name__, t.code, p, t.settings()) for t, p in zip(self.transforms, params))
+        matrix = torch.eye(3, dtype=torch.float64).repeat(b, 1, 1)
         for t, p in zip(self.transforms, params):
             if isinstance(t, GeometricTransform):
                 matrix = t.matrix(p, size) @ matrix
-        ops = tuple(OpRecord(type(t).__name__, t.code, p, t.settings()) for t, p in zip(self.transforms, params))
         record = Record(size, matrix, ops, self.options)
-        groups = record._groups  # noqa: SLF001 - computed once, shared with the undo
-        theta_inv = torch.linalg.inv(record._theta)  # noqa: SLF001 - augmented -> original
-        zoom = record.zoom if self.scale_depth else None
-
-        out = dict(batch)
         image = self._photometric(batch["image"], params)
-        owned = image is not batch["image"]
-        out["image"] = self._geometric(image, theta_inv, groups, "bilinear", self.image_padding, owned)
-        if "depth" in batch:
-            depth = self._geometric(batch["depth"], theta_inv, groups, "nearest", "zeros")
-            out["depth"] = depth / zoom.to(depth)[:, None, None, None] if zoom is not None else depth
-        if "sparse_depth" in batch:
-            out["sparse_depth"] = self._sparse(batch["sparse_depth"], params, matrix, theta_inv, groups, zoom)
-        if "intrinsics" in batch:
-            out["intrinsics"] = Fn.intrinsics_after(matrix, batch["intrinsics"])
-        return out, record
-
-    def _photometric(self, image: torch.Tensor, params: list[Params]) -> torch.Tensor:
-        """Colour ops fused per run of consecutive affine ops; pixel ops where they stand."""
-        work = image if image.dtype in (torch.float32, torch.float64) else image.float()
-        owned = work is not image  # may we write into `work`? never into the caller's tensor
-        b = image.shape[0]
-        matrix, offset, pending = Fn.eye(b), torch.zeros(b, 3, dtype=torch.float64), False
-        mean = None
-        for t, p in zip(self.transforms, params):
-            if isinstance(t, ColourTransform) and bool(p["applied"].any()):
-                if isinstance(t, Contrast) and mean is None:
-                    mean = work.detach().mean(dim=(2, 3)).to("cpu", torch.float64)
-                matrix, offset = t.compose(p, matrix, offset, mean)
-                pending = True
-            elif isinstance(t, ImageTransform) and bool(p["applied"].any()):
-                if pending:
-                    work, owned = Fn.apply_colour(work, matrix, offset), True
-                    matrix, offset, pending = Fn.eye(b), torch.zeros(b, 3, dtype=torch.float64), False
-                work, owned, mean = t.apply(work, p, inplace=owned), True, None
-        if pending:
-            work = Fn.apply_colour(work, matrix, offset)
-        return work if work.dtype == image.dtype else work.to(image.dtype)
-
-    @staticmethod
-    def _geometric(
-        x: torch.Tensor, theta_inv: torch.Tensor, groups: Fn.ExactGroups, mode: str, padding: str, owned: bool = False
-    ) -> torch.Tensor:
-        """One resampling of ``x``; ``owned``: x is ours already (no copy needed for the identity)."""
-        if groups.all_identity:
-            return x if owned else x.clone()
-        work = x if x.dtype in (torch.float32, torch.float64) else x.float()
-        return Fn.warp(work, theta_inv, groups, mode=mode, padding_mode=padding).to(x.dtype)
-
-    def _sparse(
-        self,
-        sparse: torch.Tensor,
-        params: list[Params],
-        matrix: torch.Tensor,
-        theta_inv: torch.Tensor,
-        groups: Fn.ExactGroups,
-        zoom: torch.Tensor | None,
-    ) -> torch.Tensor:
-        """Point removal, then each point moved once through ``A`` (never interpolated)."""
         removals = [(t, p) for t, p in zip(self.transforms, params)
                     if isinstance(t, PointTransform) and bool(p["applied"].any())]
-        exact = not groups.general and zoom is None
-        if not removals and exact:  # identity / flips: exact index ops, no scatter needed
-            return self._geometric(sparse, theta_inv, groups, "nearest", "zeros")
-        points = Fn.Points.from_map(sparse)
+        return _move(batch, image, image is not batch["image"], record, removals, self.extra), record
+
+    def _photometric(self, image: torch.Tensor, params: list[Params]) -> torch.Tensor:
+        """Colour and pixel ops in order, each on the whole batch (or its applied samples)."""
+        work = image if image.dtype in (torch.float32, torch.float64) else image.float()
+        owned = work is not image  # may we write into `work`? never into the caller's tensor
+        for t, p in zip(self.transforms, params):
+            if isinstance(t, ImageTransform) and bool(p["applied"].any()):
+                work, owned = t.apply(work, p, inplace=owned), True
+        return work if work.dtype == image.dtype else work.to(image.dtype)
+
+
+def _move(
+    batch: Mapping[str, torch.Tensor],
+    image: torch.Tensor,
+    owned: bool,
+    record: Record,
+    removals: list[tuple[Transform, Params]],
+    extra: Mapping[str, str],
+) -> dict[str, torch.Tensor]:
+    """The geometric stage: every spatial tensor of the batch through the record's geometry."""
+    out = dict(batch)
+    out["image"] = record._apply(image, "image", owned=owned)  # noqa: SLF001 - same package
+    if "depth" in batch:
+        out["depth"] = record._apply(batch["depth"], "depth")  # noqa: SLF001
+    if "sparse_depth" in batch:
         keep = None
-        for t, p in removals:
-            k = t.keep(points, p)
-            keep = k if keep is None else keep & k
-        return Fn.scatter_points(points, matrix, tuple(sparse.shape), zoom, keep)
+        if removals:
+            from ._functional import Points  # the point list is shared by every removal
+
+            points = Points.from_map(batch["sparse_depth"])
+            for t, p in removals:
+                k = t.keep(points, p)
+                keep = k if keep is None else keep & k
+            out["sparse_depth"] = record._scatter(points, batch["sparse_depth"].shape, keep)  # noqa: SLF001
+        else:
+            out["sparse_depth"] = record._apply(batch["sparse_depth"], "sparse")  # noqa: SLF001
+    if "intrinsics" in batch:
+        out["intrinsics"] = record.intrinsics(batch["intrinsics"])
+    for key, kind in extra.items():
+        x = batch[key]
+        flat = x.reshape(x.shape[0], -1, *x.shape[-2:]) if x.ndim == 5 else x
+        out[key] = record._apply(flat, kind).reshape(x.shape)  # noqa: SLF001
+    return out
+
+
+def apply_matrix(
+    batch: Mapping[str, torch.Tensor],
+    matrix: torch.Tensor,
+    image_padding: str = "border",
+    scale_depth: bool = False,
+    extra: Mapping[str, str] | None = None,
+    sparse_collisions: str = "neighbour",
+) -> tuple[dict[str, torch.Tensor], Record]:
+    """Apply a geometry you already have, with a pipeline's exactness; returns ``(out, record)``.
+
+    The image is resampled once (index ops where ``matrix`` is an identity or a flip), sparse
+    depth is scattered (never interpolated), dense depth warped nearest, intrinsics become
+    ``K' = T(-1/2) A T(1/2) K``, the ``extra`` keys follow their kind; the record undoes it.
+
+    Args:
+        batch: as for :meth:`Pipeline.__call__`.
+        matrix: (B,3,3) original -> augmented map in continuous pixel coordinates (pixel (i, j)
+            spans ``[j, j+1) x [i, i+1)``); see :mod:`augundo.geometry` for builders.
+        image_padding, scale_depth, extra, sparse_collisions: as for :class:`Pipeline`.
+
+    Example:
+        >>> import torch, augundo
+        >>> batch = {"image": torch.rand(2, 3, 8, 16), "intrinsics": torch.eye(3).repeat(2, 1, 1)}
+        >>> shift = augundo.geometry.translation(torch.tensor([2.0, 0.0]), torch.tensor([0.0, 1.0]))
+        >>> out, record = augundo.apply_matrix(batch, shift)
+        >>> torch.equal(out["image"][0, :, :, 2:], batch["image"][0, :, :, :-2])
+        True
+        >>> out["intrinsics"][1, :2, 2]
+        tensor([0., 1.])
+    """
+    extra = _check_options(image_padding, scale_depth, extra, sparse_collisions)
+    batch, (b, h, w) = check_batch(batch)
+    check_extra(batch, extra, b, (h, w))
+    if not isinstance(matrix, torch.Tensor) or matrix.shape != (b, 3, 3):
+        raise ValueError(f"matrix must be a (B,3,3) tensor with B = {b}, got {getattr(matrix, 'shape', matrix)!r}")
+    options = {"image_padding": image_padding, "scale_depth": scale_depth, "sparse_collisions": sparse_collisions}
+    record = Record((h, w), matrix, (), options)
+    if not bool(torch.isfinite(record.matrix).all()) or bool((torch.linalg.det(record.matrix[:, :2, :2]) == 0).any()):
+        raise ValueError("matrix must be finite and invertible")
+    return _move(batch, batch["image"], False, record, [], extra), record

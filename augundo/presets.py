@@ -1,9 +1,17 @@
-"""The AugUndo supplement's augmentation schemes by name (Sec. B), and ablation by code (Table 2).
+"""The AugUndo supplement's augmentation schemes by name (Sec. B, Sec. K), and ablation by code (Table 2).
 
-Every augmentation is applied with probability 0.5 per sample ("All augmentations are applied
-with a 50% probability", Sec. B). The supplement gives one resize range per scheme (e.g.
-0.8-1.2); it is split at 1 into ``ResizeDown`` (RZD) and ``ResizeUp`` (RZU), the two codes of
-its ablation, each drawn independently (both applied compose into one zoom).
+Each preset below stands beside the sentence it comes from. Choices the text leaves open:
+
+* "All augmentations are applied with a 50% probability." (Sec. B): every transform has
+  ``p = 0.5``, drawn per sample. A resize range such as "resizing factors between 0.8 to 1.2" is
+  ONE resize decision: half the samples are resized, by a factor uniform over the whole range
+  (:class:`~augundo.Resize`). For the ablation codes it stands for both RZD (factors below 1)
+  and RZU (above 1); disabling one keeps the other side of the range.
+* The colour ops run in the order the supplement lists them (brightness, contrast, saturation,
+  hue), each clamped to [0, 1] as torchvision applies them. (The released AugUndo code applies
+  hue before saturation; the two orders differ only where saturation is clamped.)
+* Geometric ops compose into one matrix per sample; their order is the order of the sentence.
+* "FLP stands for horizontal and vertical flip" (Table 2): disabling FLP removes both flips.
 """
 from __future__ import annotations
 
@@ -18,8 +26,7 @@ from .transforms import (
     Hue,
     PatchRemoval,
     PointRemoval,
-    ResizeDown,
-    ResizeUp,
+    Resize,
     Rotate,
     Saturation,
     Transform,
@@ -29,29 +36,48 @@ from .transforms import (
 
 
 def _colour() -> list[Transform]:
+    # "random brightness, contrast, saturation from 0.5 to 1.5 and random hue from -0.1 to 0.1"
     return [Brightness((0.5, 1.5)), Contrast((0.5, 1.5)), Saturation((0.5, 1.5)), Hue((-0.1, 0.1))]
 
 
-def _occlusion() -> list[Transform]:
-    return [PatchRemoval(density=(0.001, 0.005), size=5), PointRemoval(rate=(0.6, 0.7))]
+def _occlusion(points: tuple[float, float] = (0.6, 0.7)) -> list[Transform]:
+    # "image patch removal by selecting between 0.1% to 0.5% of the pixels and removing 5x5 patches
+    # centered on them" and "random sparse depth point removal at a rate between 60% and 70%"
+    return [PatchRemoval(density=(0.001, 0.005), size=5), PointRemoval(rate=points)]
+
+
+def _void_completion(resize: tuple[float, float], points: tuple[float, float] = (0.6, 0.7)) -> list[Transform]:
+    # VOID: "geometric transformations of random horizontal and vertical flips, up to 10% of
+    # translation and between -25 to 25 degrees of rotation", then the method's resize range.
+    return _colour() + _occlusion(points) + [
+        HorizontalFlip(), VerticalFlip(), Translate(0.1), Rotate((-25.0, 25.0)), Resize(resize)]
 
 
 PRESETS: dict[str, Callable[[], list[Transform]]] = {
-    # KITTI monocular: colour jitter, rotation +-30 deg, translation up to 30%, horizontal flip.
+    # KITTI, monocular: "We applied a random rotation between -30 to 30 degrees and a random
+    # translation of up to 30% of the image. We further apply horizontal flip to the image."
     "kitti-mono": lambda: _colour() + [HorizontalFlip(), Translate(0.3), Rotate((-30.0, 30.0))],
-    # VOID monocular: colour jitter, rotation +-10 deg, horizontal flip, resize 0.8-1.
-    "void-mono": lambda: _colour() + [HorizontalFlip(), Rotate((-10.0, 10.0)), ResizeDown((0.8, 1.0))],
-    # KITTI completion: colour, 5x5 patches on 0.1-0.5% of pixels, 60-70% point removal,
-    # horizontal flip, translation up to 10%, resize 0.8-1.2, rotation +-20 deg.
+    # VOID, monocular: "random rotation between -10 to 10 degrees and random horizontal flipping.
+    # We further applied random resize factor between 0.8 to 1."
+    "void-mono": lambda: _colour() + [HorizontalFlip(), Rotate((-10.0, 10.0)), Resize((0.8, 1.0))],
+    # KITTI, completion: "random horizontal flips, up to 10% of translation, resizing factors
+    # between 0.8 to 1.2, and between -20 to 20 degrees of rotation" (no vertical flip: "We found
+    # that vertical flips are detrimental to performance").
     "kitti-completion": lambda: _colour() + _occlusion() + [
-        HorizontalFlip(), Translate(0.1), ResizeDown((0.8, 1.0)), ResizeUp((1.0, 1.2)), Rotate((-20.0, 20.0))],
-    # VOID completion (KBNet/FusionNet): colour, occlusion, h+v flips, translation 10%,
-    # rotation +-25 deg, resize 0.6-1.1.
-    "void-completion": lambda: _colour() + _occlusion() + [
-        HorizontalFlip(), VerticalFlip(), Translate(0.1), Rotate((-25.0, 25.0)),
-        ResizeDown((0.6, 1.0)), ResizeUp((1.0, 1.1))],
-    # The conventional scheme (Table 2, italic row): colour jitter + horizontal flip.
+        HorizontalFlip(), Translate(0.1), Resize((0.8, 1.2)), Rotate((-20.0, 20.0))],
+    # VOID, completion: "For KBNNet and FusionNet, we applied random resize factor between 0.6 to 1.1"
+    "void-completion": lambda: _void_completion((0.6, 1.1)),
+    # "while for VOICED, we used 0.7 to 1.1 because the scaffolding step of VOICED requires at
+    # least 3 points"
+    "voiced-completion": lambda: _void_completion((0.7, 1.1)),
+    # Sec. K, MonDi and DesNet on VOID: "random sparse depth point removal at a rate between 60%
+    # and 95% of all sparse points ... random resize factor between 0.6 to 1.1"
+    "void-completion-mondi": lambda: _void_completion((0.6, 1.1), points=(0.6, 0.95)),
+    # The conventional scheme: colour jitter + horizontal flip (KITTI methods' own pipelines).
     "standard": lambda: _colour() + [HorizontalFlip()],
+    # Table 2's italicised "standard augmentation protocol" on VOID: BRI CON SAT HUE and FLP,
+    # where "FLP stands for horizontal and vertical flip".
+    "void-standard": lambda: _colour() + [HorizontalFlip(), VerticalFlip()],
 }
 
 
@@ -59,26 +85,34 @@ def preset(name: str, disable: Iterable[str] = (), **pipeline_options) -> Pipeli
     """A :class:`Pipeline` with the paper's ranges, minus the transforms whose codes are disabled.
 
     Args:
-        name: one of ``"kitti-mono"``, ``"void-mono"``, ``"kitti-completion"``,
-            ``"void-completion"``, ``"standard"``.
+        name: one of :data:`PRESETS` (``"kitti-mono"``, ``"void-mono"``, ``"kitti-completion"``,
+            ``"void-completion"``, ``"voiced-completion"``, ``"void-completion-mondi"``,
+            ``"standard"``, ``"void-standard"``).
         disable: paper codes to leave out (BRI CON SAT HUE FLP TRN ROT RZD RZU RMP RMI, and
-            GAM NOI); ``"FLP"`` removes both flips.
-        **pipeline_options: passed to :class:`Pipeline` (``image_padding``, ``scale_depth``).
+            GAM NOI), as a list or a comma/space separated string. ``"FLP"`` removes both flips;
+            ``"RZD"`` keeps only the zoom-in side of a resize range, ``"RZU"`` only the zoom-out side.
+        **pipeline_options: passed to :class:`Pipeline` (``image_padding``, ``scale_depth``,
+            ``extra``, ``sparse_collisions``).
 
     Example:
         >>> import augundo
         >>> augundo.preset("void-completion", disable=["ROT", "RZU"]).codes
         ['BRI', 'CON', 'SAT', 'HUE', 'RMI', 'RMP', 'FLP', 'FLP', 'TRN', 'RZD']
+        >>> augundo.preset("kitti-completion", disable="RZD").transforms[-2]
+        Resize(scale=(1.0, 1.2), p=0.5)
     """
+    if not isinstance(name, str):
+        raise TypeError(f"preset name must be a string like 'kitti-mono', got {type(name).__name__} {name!r}")
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     if isinstance(disable, str):
         disable = [c for c in disable.replace(",", " ").split() if c]
     try:
-        off = {c.upper() for c in disable}
+        off = frozenset(c.upper() for c in disable)
     except (TypeError, AttributeError):
         raise TypeError(f"disable must be an iterable of code strings like ['ROT', 'RZU'], got {disable!r}") from None
     unknown = off - CODES
     if unknown:
         raise ValueError(f"unknown augmentation code(s) {sorted(unknown)} in disable; known codes: {sorted(CODES)}")
-    return Pipeline([t for t in PRESETS[name]() if t.code not in off], **pipeline_options)
+    kept = (t.without(off) for t in PRESETS[name]())
+    return Pipeline([t for t in kept if t is not None], **pipeline_options)

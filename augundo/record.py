@@ -1,28 +1,71 @@
 """Record: the whole truth of what a :class:`~augundo.Pipeline` call did, and its undo.
 
-A record holds the size of the images, the composed geometric matrix of every sample and the
-parameters every transform drew (seeds of the pixel-level randomness included, not the masks).
-That is enough to undo the geometry on a prediction and to replay the call bit for bit.
+A record holds the size of the images, the composed geometric matrix of every sample, the
+parameters every transform drew (seeds of the pixel-level randomness included, not the masks)
+and the options that shaped the output. That is enough to undo the geometry on a prediction, to
+apply the same geometry to any other tensor (:meth:`Record.apply`) and to replay the call bit
+for bit. A record cannot be edited: its parameters and matrix are handed out as copies.
 """
 from __future__ import annotations
 
+import types
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
-from . import functional as Fn
+from . import _functional as Fn
+from .transforms import TRANSFORMS, GeometricTransform, is_integer
+
+KINDS = ("image", "depth", "label", "sparse")
+COLLISIONS = ("neighbour", "drop")
+DEFAULT_OPTIONS: dict[str, Any] = {"image_padding": "border", "scale_depth": False, "sparse_collisions": "neighbour"}
 
 
-@dataclass(frozen=True)
 class OpRecord:
     """One transform's drawn parameters: its class name, code, per-sample tensors (CPU) and the
-    fixed settings that shaped its output (e.g. PatchRemoval's patch size)."""
+    fixed settings that shaped its output (e.g. PatchRemoval's patch size).
 
-    name: str
-    code: str
-    params: dict[str, torch.Tensor]
-    settings: dict[str, Any] = field(default_factory=dict)
+    Immutable: ``params`` and ``settings`` return copies, so editing them cannot make the
+    record's replay disagree with its matrix and undo.
+    """
+
+    __slots__ = ("name", "code", "_params", "_settings")
+
+    def __init__(self, name: str, code: str, params: Mapping[str, torch.Tensor], settings: Mapping | None = None):
+        for key, value in params.items():
+            if not isinstance(value, torch.Tensor):
+                raise TypeError(f"op {name}: param {key!r} must be a tensor, got {type(value).__name__}")
+        object.__setattr__(self, "name", str(name))
+        object.__setattr__(self, "code", str(code))
+        object.__setattr__(self, "_params", {k: v.detach().to("cpu").clone() for k, v in params.items()})
+        object.__setattr__(self, "_settings", dict(settings or {}))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"OpRecord is immutable (tried to set {name!r})")
+
+    @property
+    def params(self) -> dict[str, torch.Tensor]:
+        """A copy of the drawn parameters (per-sample CPU tensors)."""
+        return {k: v.clone() for k, v in self._params.items()}
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """A copy of the fixed settings."""
+        return dict(self._settings)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, OpRecord):
+            return NotImplemented
+        return (self.name, self.code, self._settings) == (other.name, other.code, other._settings) and \
+            self._params.keys() == other._params.keys() and \
+            all(torch.equal(v, other._params[k]) for k, v in self._params.items())
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"OpRecord(name={self.name!r}, code={self.code!r}, params={sorted(self._params)}, settings={self._settings})"
 
 
 def _tensor_to_json(t: torch.Tensor) -> dict[str, Any]:
@@ -31,7 +74,31 @@ def _tensor_to_json(t: torch.Tensor) -> dict[str, Any]:
 
 def _tensor_from_json(d: dict[str, Any]) -> torch.Tensor:
     dtype = getattr(torch, d["dtype"])
+    if not isinstance(dtype, torch.dtype):
+        raise TypeError(f"unknown dtype {d['dtype']!r}")
     return torch.tensor(d["data"], dtype=dtype).reshape(d["shape"])
+
+
+def compose(ops: tuple[OpRecord, ...], batch: int, size: tuple[int, int]) -> torch.Tensor:
+    """``A = A_n ... A_1`` (B,3,3) float64 of the geometric ops among ``ops``."""
+    matrix = Fn.eye(batch)
+    for op in ops:
+        cls = TRANSFORMS[op.name]
+        if issubclass(cls, GeometricTransform):
+            matrix = cls.matrix(op._params, size) @ matrix  # noqa: SLF001 - read only
+    return matrix
+
+
+def size_matches(h: int, w: int, big_h: int, big_w: int) -> bool:
+    """Whether an (h, w) map covers the same view as an (H, W) image: exactly proportional, or
+    both sides rounded from one integer down-sampling factor k (``|h - H/k| < 1`` and
+    ``|w - W/k| < 1``), as strided decoders produce (375x1242 at k = 2: 187 or 188 x 621)."""
+    if h < 1 or w < 1:
+        return False
+    if h * big_w == w * big_h:
+        return True
+    guesses = {max(1, round(big_h / h)), max(1, round(big_w / w))}
+    return any(abs(h - big_h / k) < 1 and abs(w - big_w / k) < 1 for g in guesses for k in (g - 1, g, g + 1) if k >= 1)
 
 
 @dataclass(frozen=True)
@@ -40,30 +107,43 @@ class Record:
 
     Attributes:
         size: (H, W) of the original and of the augmented images (they are equal).
-        ops: one :class:`OpRecord` per transform of the pipeline, in order.
-        options: the pipeline options that shaped the output (``image_padding``, ``scale_depth``).
+        ops: one :class:`OpRecord` per transform of the pipeline, in order (empty for
+            :func:`augundo.apply_matrix`).
+        options: the options that shaped the output (``image_padding``, ``scale_depth``,
+            ``sparse_collisions``), read-only.
 
-    Use :attr:`matrix` for the (B,3,3) map of continuous pixel coordinates
-    (original -> augmented); see :mod:`augundo.functional` for the convention.
+    Use :attr:`matrix` for the (B,3,3) map of continuous pixel coordinates (original ->
+    augmented): pixel (i, j) spans ``[j, j+1) x [i, i+1)``; a horizontal flip is ``x -> W - x``.
     """
 
     size: tuple[int, int]
     _matrix: torch.Tensor = field(repr=False)
     ops: tuple[OpRecord, ...] = ()
-    options: dict[str, Any] = field(default_factory=dict)
+    options: Mapping[str, Any] = field(default_factory=dict)
     _theta: torch.Tensor = field(init=False, repr=False, compare=False)
+    _theta_inv: torch.Tensor = field(init=False, repr=False, compare=False)
     _groups: Fn.ExactGroups = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self._matrix, torch.Tensor) or self._matrix.ndim != 3 or self._matrix.shape[1:] != (3, 3):
-            raise ValueError(f"record matrix must be a (B,3,3) tensor, got {getattr(self._matrix, 'shape', self._matrix)!r}")
-        if len(self.size) != 2 or min(int(v) for v in self.size) < 1:
-            raise ValueError(f"record size must be (H, W) with positive sides, got {self.size!r}")
-        m = self._matrix.detach().to("cpu", torch.float64).clone()
+        m = self._matrix
+        if not isinstance(m, torch.Tensor) or m.ndim != 3 or m.shape[1:] != (3, 3):
+            raise ValueError(f"record matrix must be a (B,3,3) tensor, got {getattr(m, 'shape', m)!r}")
+        if (not isinstance(self.size, (tuple, list)) or len(self.size) != 2
+                or not all(is_integer(v) and v >= 1 for v in self.size)):
+            raise ValueError(f"record size must be (H, W) with two positive integers, got {self.size!r}")
+        m = m.detach().to("cpu", torch.float64).clone()
+        if not bool(torch.isfinite(m).all()):
+            raise ValueError("record matrix contains NaN or inf")
+        size = (int(self.size[0]), int(self.size[1]))
+        options = {**DEFAULT_OPTIONS, **dict(self.options)}
         object.__setattr__(self, "_matrix", m)
-        object.__setattr__(self, "size", (int(self.size[0]), int(self.size[1])))
-        object.__setattr__(self, "_theta", Fn.normalise_matrix(m, self.size))
-        object.__setattr__(self, "_groups", Fn.ExactGroups.from_matrix(m, self.size))
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "ops", tuple(self.ops))
+        object.__setattr__(self, "options", types.MappingProxyType(options))
+        theta = Fn.normalise_matrix(m, size)
+        object.__setattr__(self, "_theta", theta)
+        object.__setattr__(self, "_theta_inv", torch.linalg.inv(theta))
+        object.__setattr__(self, "_groups", Fn.ExactGroups.from_matrix(m, size))
 
     @property
     def batch_size(self) -> int:
@@ -79,6 +159,8 @@ class Record:
         """(B,) float64 isotropic zoom ``s = sqrt(|det A|)`` of each sample (1 for flips/rotations)."""
         return torch.linalg.det(self._matrix[:, :2, :2]).abs().sqrt()
 
+    # ------------------------------------------------------------------ undo
+
     def undo(
         self, pred: torch.Tensor, scale_depth: bool | None = None, mode: str = "bilinear"
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -87,15 +169,17 @@ class Record:
         Every original pixel ``x`` reads the prediction at ``A x`` (one ``grid_sample``, border
         padding inside so a valid pixel never blends with padding; index ops for identity and
         flips, which are exact). The map is used in normalised coordinates, so predictions at
-        any size proportional to the image (multi-scale decoder outputs) undo with this record.
+        other sizes (multi-scale decoder outputs) undo with this record: each axis is mapped by
+        its own ratio. A size is accepted when it is proportional to (H, W), or when both sides
+        are within 1 of ``H/k`` and ``W/k`` for one integer factor k (375x1242 at k = 2 gives
+        187x621 or 188x621).
 
         Args:
-            pred: (B,C,h,w) float, ``h/H == w/W``. Gradients flow through.
-            scale_depth: model the zoom as a change of camera pose rather than of intrinsics
-                (supplement Table 7): a zoom-in by ``s`` shows the scene as if ``s`` times
-                closer, so the undone depth is divided by the undo warp's own zoom ``1/s``,
-                i.e. multiplied by ``s``. Default (None): as the pipeline's ``scale_depth`` (False
-                unless set), so depth values are left alone.
+            pred: (B,C,h,w) float. Gradients flow through.
+            scale_depth: the camera-motion model of the zoom (supplement Table 7): a zoom-in by
+                ``s`` is modelled as the camera moving closer, so depth on the augmented view is
+                the original divided by ``s`` and the undone depth is multiplied by ``s``.
+                Default (None): as the pipeline's ``scale_depth``; False leaves values alone.
             mode: ``"bilinear"`` (default) or ``"nearest"``.
 
         Returns:
@@ -103,32 +187,116 @@ class Record:
             where that original pixel was seen in the augmented view.
 
         Shape:
-            - pred: (B, C, h, w) with h * W == w * H
+            - pred: (B, C, h, w), see above for h and w
             - output: (B, C, h, w), (B, 1, h, w)
         """
-        self._check_pred(pred, mode)
-        work = pred if pred.dtype in (torch.float32, torch.float64) else pred.float()
-        out, valid = Fn.warp_with_valid(work, self._theta, self._groups, mode=mode, padding_mode="border")
-        if scale_depth is None:
-            scale_depth = bool(self.options.get("scale_depth", False))
-        if scale_depth:
-            out = out * self.zoom.to(out.device, out.dtype)[:, None, None, None]
-        return out.to(pred.dtype), valid
-
-    def _check_pred(self, pred: torch.Tensor, mode: str) -> None:
-        if not isinstance(pred, torch.Tensor) or not pred.is_floating_point():
-            raise TypeError(f"pred must be a floating-point torch.Tensor, got {type(pred).__name__}"
-                            + (f" of {pred.dtype}" if isinstance(pred, torch.Tensor) else ""))
-        if pred.ndim != 4:
-            raise ValueError(f"pred must be (B,C,h,w), got shape {tuple(pred.shape)}")
-        if pred.shape[0] != self.batch_size:
-            raise ValueError(f"pred has batch size {pred.shape[0]} but the record has {self.batch_size}")
-        h, w = pred.shape[-2:]
-        big_h, big_w = self.size
-        if h < 1 or w < 1 or h * big_w != w * big_h:
-            raise ValueError(f"size of pred ({h}x{w}) is not proportional to the augmented size ({big_h}x{big_w})")
+        self._check_spatial("pred", pred)
         if mode not in ("bilinear", "nearest"):
             raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
+        scale_depth = self._scale_depth_flag(scale_depth)
+        work = pred if pred.dtype in (torch.float32, torch.float64) else pred.float()
+        out, valid = Fn.warp_with_valid(work, self._theta, self._groups, mode=mode, padding_mode="border")
+        if scale_depth:
+            out = out * Fn.per_sample(self.zoom, out)
+        return out.to(pred.dtype), valid
+
+    def _scale_depth_flag(self, scale_depth: object) -> bool:
+        if scale_depth is None:
+            return bool(self.options["scale_depth"])
+        if not isinstance(scale_depth, bool):
+            raise TypeError(f"scale_depth must be True, False or None, got {scale_depth!r}")
+        return scale_depth
+
+    def _check_spatial(self, name: str, x: object, floating: bool = True) -> None:
+        if not isinstance(x, torch.Tensor) or (floating and not x.is_floating_point()):
+            raise TypeError(f"{name} must be a floating-point torch.Tensor, got {type(x).__name__}"
+                            + (f" of {x.dtype}" if isinstance(x, torch.Tensor) else ""))
+        if x.ndim != 4:
+            raise ValueError(f"{name} must be (B,C,h,w), got shape {tuple(x.shape)}")
+        if x.shape[0] != self.batch_size:
+            raise ValueError(f"{name} has batch size {x.shape[0]} but the record has {self.batch_size}")
+        h, w = x.shape[-2:]
+        big_h, big_w = self.size
+        if not size_matches(h, w, big_h, big_w):
+            raise ValueError(f"size of {name} ({h}x{w}) does not match the augmented size ({big_h}x{big_w}): it must be "
+                             f"proportional, or each side within 1 of H/k and W/k for one integer factor k")
+
+    # ------------------------------------------------------------------ the same geometry on other tensors
+
+    def apply(self, tensor: torch.Tensor, kind: str) -> torch.Tensor:
+        """Apply this record's geometry (not its colour or occlusion ops) to another tensor.
+
+        Args:
+            tensor: (B,C,h,w) at the record's size or any size :meth:`undo` accepts.
+            kind: ``"image"`` (bilinear, the pipeline's ``image_padding``), ``"depth"`` (nearest,
+                zero fill, divided by the zoom under ``scale_depth``), ``"label"`` (nearest, zero
+                fill, any dtype) or ``"sparse"`` (points moved one by one, never interpolated,
+                with the record's ``sparse_collisions`` rule; (B,1,h,w), 0 = no point).
+
+        Returns:
+            A new (B,C,h,w) tensor of the same dtype and device.
+
+        Example:
+            >>> import torch, augundo
+            >>> pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
+            >>> out, record = pipe({"image": torch.rand(2, 3, 8, 16)}, generator=0)
+            >>> valid = torch.zeros(2, 1, 8, 16, dtype=torch.bool); valid[..., :4] = True
+            >>> bool(record.apply(valid, "label")[..., -4:].all())
+            True
+        """
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        return self._apply(tensor, kind)
+
+    def _apply(self, x: torch.Tensor, kind: str, owned: bool = False) -> torch.Tensor:
+        self._check_spatial("tensor", x, floating=kind in ("image", "depth", "sparse"))
+        scale = bool(self.options["scale_depth"]) and kind in ("depth", "sparse")
+        if kind == "sparse":
+            if x.shape[1] != 1:
+                raise ValueError(f"a sparse map must be (B,1,h,w), got shape {tuple(x.shape)}")
+            if self._groups.general or scale:  # identity / flips without scaling: exact index ops below
+                return self._scatter(Fn.Points.from_map(x), x.shape)
+        if self._groups.all_identity and not scale:
+            return x if owned else x.clone()
+        mode, padding = ("bilinear", self.options["image_padding"]) if kind == "image" else ("nearest", "zeros")
+        work = x if x.dtype in (torch.float32, torch.float64) else x.float()
+        out = Fn.warp(work, self._theta_inv, self._groups, mode=mode, padding_mode=padding).to(x.dtype)
+        return out / Fn.per_sample(self.zoom, out) if scale else out
+
+    def _scatter(self, points: Fn.Points, shape: torch.Size, keep: torch.Tensor | None = None) -> torch.Tensor:
+        """Sparse points moved through the geometry (after point removal's ``keep``)."""
+        scale = bool(self.options["scale_depth"])
+        return Fn.scatter_points(points, self._pixel_matrix(shape[-2:]), tuple(shape), self.zoom if scale else None,
+                                 keep, self.options["sparse_collisions"])
+
+    def _pixel_matrix(self, size: tuple[int, int]) -> torch.Tensor:
+        """The map in continuous pixel coordinates of a (h, w) tensor: ``S A S^-1``, S = diag(w/W, h/H)."""
+        h, w = int(size[0]), int(size[1])
+        if (h, w) == self.size:
+            return self._matrix
+        s = torch.diag(torch.tensor([w / self.size[1], h / self.size[0], 1.0], dtype=torch.float64))
+        return s @ self._matrix @ torch.linalg.inv(s)
+
+    def intrinsics(self, intrinsics: torch.Tensor) -> torch.Tensor:
+        """The intrinsics of the augmented view (OpenCV convention), as a new tensor.
+
+        ``K' = T(-1/2) A T(1/2) K``. Under ``scale_depth`` the zoom is the camera's motion, not
+        its focal length: ``A`` is factored as ``M Z`` with ``Z`` the zoom by ``s`` about the
+        principal point, and ``K' = T(-1/2) M T(1/2) K``. Back-projecting an augmented pixel
+        with ``K'`` and the depth divided by ``s`` then gives ``(X, Y, Z / s)`` of the original
+        3D point, for any principal point (the shift between a zoom about the image centre and
+        one about the principal point stays in ``K'``, as a principal-point change).
+
+        Args:
+            intrinsics: (B,3,3) float, pixel centres at integer coordinates.
+        """
+        if not isinstance(intrinsics, torch.Tensor) or not intrinsics.is_floating_point():
+            raise TypeError("intrinsics must be a floating-point (B,3,3) torch.Tensor")
+        if intrinsics.shape != (self.batch_size, 3, 3):
+            raise ValueError(f"intrinsics must be (B,3,3) = {(self.batch_size, 3, 3)}, got {tuple(intrinsics.shape)}")
+        if not self.options["scale_depth"]:
+            return Fn.intrinsics_after(self._matrix, intrinsics)
+        return Fn.intrinsics_after_camera_zoom(self._matrix, self.zoom, intrinsics)
 
     # ------------------------------------------------------------------ serialisation
 
@@ -139,27 +307,57 @@ class Record:
             "size": list(self.size),
             "matrix": _tensor_to_json(self._matrix),
             "ops": [
-                {"name": op.name, "code": op.code, "settings": dict(op.settings),
-                 "params": {k: _tensor_to_json(v) for k, v in op.params.items()}}
+                {"name": op.name, "code": op.code, "settings": op.settings,
+                 "params": {k: _tensor_to_json(v) for k, v in op._params.items()}}  # noqa: SLF001
                 for op in self.ops
             ],
             "options": dict(self.options),
         }
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "Record":
-        """Inverse of :meth:`to_dict`."""
+    def from_dict(d: dict[str, Any]) -> Record:
+        """Inverse of :meth:`to_dict`; checks that every op has the parameters its transform needs
+        and that the stored matrix is the one those parameters give (to float64 rounding)."""
         if not isinstance(d, dict) or d.get("version") != 1:
             raise ValueError("record dict must come from Record.to_dict() (version 1)")
+        size = d.get("size")
+        if not isinstance(size, list) or len(size) != 2 or not all(is_integer(v) and v >= 1 for v in size):
+            raise ValueError(f"record dict has a bad size {size!r}: it must be [H, W], two positive integers")
         try:
             ops = tuple(
                 OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
                          dict(o.get("settings", {})))
                 for o in d["ops"]
             )
-            return Record(tuple(d["size"]), _tensor_from_json(d["matrix"]), ops, dict(d.get("options", {})))
-        except (KeyError, TypeError, AttributeError, RuntimeError) as e:
+            matrix = _tensor_from_json(d["matrix"])
+            options = dict(d.get("options", {}))
+        except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as e:
             raise ValueError(f"record dict is malformed ({type(e).__name__}: {e}); it must come from Record.to_dict()") from None
+        record = Record(tuple(size), matrix, ops, options)
+        record._check_ops()
+        return record
+
+    def _check_ops(self) -> None:
+        b = self.batch_size
+        for i, op in enumerate(self.ops):
+            cls = TRANSFORMS.get(op.name)
+            if cls is None:
+                raise ValueError(f"record op {i} ({op.name!r}) is not an augundo transform; known: {sorted(TRANSFORMS)}")
+            missing = [k for k in cls.param_keys() if k not in op._params]  # noqa: SLF001
+            if missing:
+                raise ValueError(f"record op {i} ({op.name}) lacks the params {missing} that {op.name} needs")
+            for k, v in op._params.items():  # noqa: SLF001
+                want = (1,) if k == "seed" else (b,)
+                if tuple(v.shape) != want:
+                    raise ValueError(f"record op {i} ({op.name}) param {k!r} has shape {tuple(v.shape)}, expected {want}")
+        if not self.ops:
+            return  # apply_matrix: the matrix is the whole geometry
+        expect = compose(self.ops, b, self.size)
+        tol = 1e-12 * (1.0 + max(self.size))
+        err = float((expect - self._matrix).abs().max())
+        if err > tol:
+            raise ValueError(f"record matrix disagrees with its ops' params by {err!r} (> {tol!r}): "
+                             f"the record was edited or is not from Record.to_dict()")
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Record):

@@ -18,19 +18,31 @@ stored, so a replay regenerates the same noise on the same device bit for bit.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import ClassVar
 
+import numpy as np
 import torch
 
-from . import functional as Fn
+from . import _functional as Fn
 
 Params = dict[str, torch.Tensor]
 
 _SEED_HIGH = 2**62
 
 
+def is_number(x: object) -> bool:
+    """A real number that is not a bool: Python int/float and numpy scalars (np.float32, np.int64)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+
+
+def is_integer(x: object) -> bool:
+    """An integer that is not a bool: Python int and numpy integer scalars."""
+    return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
+
+
 def _check_p(p: float) -> float:
-    if not isinstance(p, (int, float)) or isinstance(p, bool) or not 0.0 <= float(p) <= 1.0:
+    if not is_number(p) or not 0.0 <= float(p) <= 1.0:
         raise ValueError(f"p must be a number in [0, 1], got {p!r}")
     return float(p)
 
@@ -39,6 +51,8 @@ def _check_range(name: str, value, low: float | None = None, high: float | None 
     """Validate a ``(lo, hi)`` parameter range, naming the parameter in the error."""
     try:
         lo, hi = (float(v) for v in value)
+        if not all(is_number(v) for v in value):
+            raise TypeError
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a pair (lo, hi) of numbers, got {value!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -81,6 +95,20 @@ class Transform:
             params["seed"] = _seed(generator)
         return params
 
+    @classmethod
+    def param_keys(cls) -> tuple[str, ...]:
+        """The entries ``sample`` returns, which a record of this transform must hold."""
+        return ("applied", cls.param) + (("seed",) if cls.seeded else ())
+
+    @property
+    def codes(self) -> tuple[str, ...]:
+        """The paper codes this transform stands for (one, except a resize spanning 1)."""
+        return (self.code,)
+
+    def without(self, codes: frozenset[str]) -> "Transform | None":
+        """This transform with the given paper codes disabled: itself, or None when removed."""
+        return None if self.code in codes else self
+
     def settings(self) -> dict:
         """Fixed settings that change what ``apply`` does (beyond the drawn parameters)."""
         return {}
@@ -92,75 +120,93 @@ class Transform:
 # --------------------------------------------------------------------------- photometric
 
 
-class ColourTransform(Transform):
-    """A colour op that is affine in RGB: it composes into one 3x3 matrix + offset per sample."""
+class ImageTransform(Transform):
+    """A pixel op on the image, applied where it stands in the chain (original frame)."""
 
-    def compose(self, params: Params, matrix: torch.Tensor, offset: torch.Tensor, mean: torch.Tensor | None):
-        """Return ``(M', o')`` of ``this o (M x + o)``. ``mean`` (B,3) is the input image's mean RGB."""
+    def apply(self, image: torch.Tensor, params: Params, inplace: bool = False) -> torch.Tensor:
+        """(B,3,H,W) float in [0,1] -> (B,3,H,W); a new tensor unless ``inplace`` (caller owns it)."""
         raise NotImplementedError
 
 
+class ColourTransform(ImageTransform):
+    """A colour op as torchvision defines it, applied in sequence and clamped to [0, 1].
+
+    Samples that are not applied carry the identity value, which each op maps to the input
+    exactly (``f = 1`` multiplies by one, ``s = 1`` is the identity matrix), so the cheap ops run
+    on the whole batch; ops whose identity is not exact in floating point run on the applied
+    samples only (``subset``).
+    """
+
+    subset: ClassVar[bool] = False
+
+    def kernel(self, image: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        """In place on ``image`` (B,3,H,W), one value (B,) per sample; returns ``image``."""
+        raise NotImplementedError
+
+    def apply(self, image, params, inplace=False):
+        out = image if inplace and image.is_contiguous() else image.clone(memory_format=torch.contiguous_format)
+        applied, value = params["applied"], params[self.param]
+        if not self.subset or bool(applied.all()):
+            return self.kernel(out, value)
+        if not bool(applied.any()):
+            return out
+        idx = applied.nonzero().squeeze(1)
+        ix = idx.to(out.device)
+        out.index_copy_(0, ix, self.kernel(out.index_select(0, ix), value[idx]))
+        return out
+
+
 class Brightness(ColourTransform):
-    """Multiply RGB by a per-sample factor (BRI). ``factor``: range, >= 0."""
+    """``clamp(f x, 0, 1)`` with a per-sample factor (BRI), as torchvision's adjust_brightness.
+    ``factor``: range, >= 0."""
 
     code, param, identity = "BRI", "factor", 1.0
 
     def __init__(self, factor: tuple[float, float] = (0.5, 1.5), p: float = 0.5) -> None:
         super().__init__(_check_range("factor", factor, 0.0), p)
 
-    def compose(self, params, matrix, offset, mean):
-        f = params["factor"]
-        return f[:, None, None] * matrix, f[:, None] * offset
+    def kernel(self, image, value):
+        return Fn.brightness_(image, value)
 
 
 class Contrast(ColourTransform):
-    """Blend with the image's mean luma (CON), as torchvision's adjust_contrast. ``factor`` >= 0."""
+    """``clamp(c x + (1 - c) m, 0, 1)`` with ``m`` the mean luma of the image at this point of the
+    chain (CON), as torchvision's adjust_contrast. ``factor`` >= 0."""
 
     code, param, identity = "CON", "factor", 1.0
 
     def __init__(self, factor: tuple[float, float] = (0.5, 1.5), p: float = 0.5) -> None:
         super().__init__(_check_range("factor", factor, 0.0), p)
 
-    def compose(self, params, matrix, offset, mean):
-        c = params["factor"]
-        w = Fn.gray_weights()
-        # mean luma of the image as it is at this point of the chain: w . (M mean + o)
-        luma = ((matrix @ mean[:, :, None]).squeeze(-1) + offset) @ w
-        return c[:, None, None] * matrix, c[:, None] * offset + ((1 - c) * luma)[:, None]
+    def kernel(self, image, value):
+        return Fn.contrast_(image, value)
 
 
 class Saturation(ColourTransform):
-    """Blend each pixel with its luma (SAT). ``factor`` >= 0; 0 gives grey."""
+    """``clamp(s x + (1 - s) gray(x), 0, 1)`` per pixel (SAT), as torchvision's adjust_saturation.
+    ``factor`` >= 0; 0 gives grey."""
 
     code, param, identity = "SAT", "factor", 1.0
 
     def __init__(self, factor: tuple[float, float] = (0.5, 1.5), p: float = 0.5) -> None:
         super().__init__(_check_range("factor", factor, 0.0), p)
 
-    def compose(self, params, matrix, offset, mean):
-        s = Fn.saturation_matrix(params["factor"])
-        return s @ matrix, (s @ offset[:, :, None]).squeeze(-1)
+    def kernel(self, image, value):
+        return Fn.saturation_(image, value)
 
 
 class Hue(ColourTransform):
-    """Rotate the hue (HUE) by ``shift`` of the hue circle, shift in [-0.5, 0.5] (a YIQ rotation)."""
+    """Shift the HSV hue by ``shift`` of the hue circle (HUE), shift in [-0.5, 0.5], as
+    torchvision's adjust_hue (and ``kornia.enhance.adjust_hue`` with ``2*pi*shift``): value and
+    saturation are kept, a pure red shifted by 0.1 becomes (1.0, 0.6, 0.0)."""
 
-    code, param, identity = "HUE", "shift", 0.0
+    code, param, identity, subset = "HUE", "shift", 0.0, True
 
     def __init__(self, shift: tuple[float, float] = (-0.1, 0.1), p: float = 0.5) -> None:
         super().__init__(_check_range("shift", shift, -0.5, 0.5), p)
 
-    def compose(self, params, matrix, offset, mean):
-        r = Fn.hue_matrix(params["shift"])
-        return r @ matrix, (r @ offset[:, :, None]).squeeze(-1)
-
-
-class ImageTransform(Transform):
-    """A pixel op that is not affine in colour; applied where it stands in the chain."""
-
-    def apply(self, image: torch.Tensor, params: Params, inplace: bool = False) -> torch.Tensor:
-        """(B,3,H,W) float in [0,1] -> (B,3,H,W); a new tensor unless ``inplace`` (caller owns it)."""
-        raise NotImplementedError
+    def kernel(self, image, value):
+        return Fn.hue_(image, value)
 
 
 class Gamma(ImageTransform):
@@ -175,7 +221,7 @@ class Gamma(ImageTransform):
         super().__init__((lo, hi), p)
 
     def apply(self, image, params, inplace=False):
-        g = params["gamma"].to(image.device, image.dtype)[:, None, None, None]
+        g = Fn.per_sample(params["gamma"], image)
         return image.pow_(g) if inplace else image.pow(g)  # input is in [0, 1]: every op before clamps
 
 
@@ -190,7 +236,7 @@ class GaussianNoise(ImageTransform):
     def apply(self, image, params, inplace=False):
         gen = device_generator(params["seed"], image.device)
         noise = torch.randn(image.shape, generator=gen, device=image.device, dtype=image.dtype)
-        noise.mul_(params["std"].to(image.device, image.dtype)[:, None, None, None])
+        noise.mul_(Fn.per_sample(params["std"], image))
         out = image.add_(noise) if inplace else image + noise
         return out.clamp_(0.0, 1.0)
 
@@ -205,10 +251,10 @@ class PatchRemoval(ImageTransform):
     code, param, identity, seeded = "RMI", "density", 0.0, True
 
     def __init__(self, density: tuple[float, float] = (0.001, 0.005), size: int = 5, p: float = 0.5) -> None:
-        if not isinstance(size, int) or isinstance(size, bool) or size < 1 or size % 2 == 0:
+        if not is_integer(size) or size < 1 or size % 2 == 0:
             raise ValueError(f"size must be an odd positive int, got {size!r}")
         super().__init__(_check_range("density", density, 0.0, 1.0), p)
-        self.size = size
+        self.size = int(size)
 
     def pixels(self, params: Params, shape: torch.Size, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         """The removed pixels: ``(sample (M,1), flat pixel (M,P*P))`` index tensors.
@@ -259,16 +305,21 @@ class PointRemoval(PointTransform):
 
     def keep(self, points, params):
         u = Fn.hash_uniform(points.flat, int(params["seed"].item()))
-        return u >= params["rate"].to(u.device, u.dtype)[points.b]
+        return u >= params["rate"].to(u.dtype).to(u.device)[points.b]
 
 
 # --------------------------------------------------------------------------- geometric
 
 
 class GeometricTransform(Transform):
-    """A spatial op expressed as a (B,3,3) map of continuous pixel coordinates, original -> augmented."""
+    """A spatial op expressed as a (B,3,3) map of continuous pixel coordinates, original -> augmented.
 
-    def matrix(self, params: Params, size: tuple[int, int]) -> torch.Tensor:
+    ``matrix`` is a classmethod: the map depends only on the drawn parameters and the image
+    size, so a record can be checked against its parameters without the transform's settings.
+    """
+
+    @classmethod
+    def matrix(cls, params: Params, size: tuple[int, int]) -> torch.Tensor:
         raise NotImplementedError
 
 
@@ -282,12 +333,17 @@ class _Flip(GeometricTransform):
     def sample(self, batch, generator):
         return {"applied": torch.rand(batch, generator=generator, dtype=torch.float64) < self.p}
 
-    def matrix(self, params, size):
+    @classmethod
+    def param_keys(cls):
+        return ("applied",)
+
+    @classmethod
+    def matrix(cls, params, size):
         applied = params["applied"]
         m = Fn.eye(applied.shape[0])
-        extent = float(size[1] if self.axis == 0 else size[0])
-        m[:, self.axis, self.axis] = torch.where(applied, -1.0, 1.0)
-        m[:, self.axis, 2] = torch.where(applied, extent, 0.0)
+        extent = float(size[1] if cls.axis == 0 else size[0])
+        m[:, cls.axis, cls.axis] = torch.where(applied, -1.0, 1.0)
+        m[:, cls.axis, 2] = torch.where(applied, extent, 0.0)
         return m
 
     def __repr__(self) -> str:
@@ -312,7 +368,7 @@ class Translate(GeometricTransform):
     code = "TRN"
 
     def __init__(self, fraction: float = 0.1, p: float = 0.5) -> None:
-        if not isinstance(fraction, (int, float)) or isinstance(fraction, bool) or not 0.0 <= fraction < 1.0:
+        if not is_number(fraction) or not 0.0 <= float(fraction) < 1.0:
             raise ValueError(f"fraction must be a number in [0, 1), got {fraction!r}")
         super().__init__((-float(fraction), float(fraction)), p)
         self.fraction = float(fraction)
@@ -324,7 +380,12 @@ class Translate(GeometricTransform):
         t = torch.where(applied[:, None], t, 0.0)
         return {"applied": applied, "tx": t[:, 0], "ty": t[:, 1]}
 
-    def matrix(self, params, size):
+    @classmethod
+    def param_keys(cls):
+        return ("applied", "tx", "ty")
+
+    @classmethod
+    def matrix(cls, params, size):
         h, w = size
         return Fn.translation(params["tx"] * w, params["ty"] * h)
 
@@ -340,47 +401,80 @@ class Rotate(GeometricTransform):
     def __init__(self, degrees: tuple[float, float] = (-10.0, 10.0), p: float = 0.5) -> None:
         super().__init__(_check_range("degrees", degrees, -180.0, 180.0), p)
 
-    def matrix(self, params, size):
+    @classmethod
+    def matrix(cls, params, size):
         a = torch.deg2rad(params["angle"])
         c, s = torch.cos(a), torch.sin(a)
         lin = torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
         return Fn.about_centre(lin, size)
 
 
-class _Resize(GeometricTransform):
+class Resize(GeometricTransform):
+    """Zoom about the image centre by one factor ``scale`` drawn uniformly over the whole range,
+    applied with probability ``p``; the output keeps the input size.
+
+    A range that spans 1 (the supplement's "resize factor between 0.8 to 1.2") is ONE decision:
+    with ``p = 0.5`` half the samples are resized, by a factor uniform over 0.8-1.2. It stands
+    for both ablation codes: RZD (the factors below 1, a zoom-out) and RZU (above 1, a zoom-in);
+    disabling one keeps the other side of the range (``without``). A range on one side of 1 has
+    that side's code.
+    """
+
     param, identity = "scale", 1.0
 
-    def matrix(self, params, size):
-        s = params["scale"]
-        return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=s.dtype), size)
-
-
-class ResizeDown(_Resize):
-    """Zoom out about the centre by ``scale`` <= 1 (RZD); the output keeps the input size."""
-
-    code = "RZD"
-
-    def __init__(self, scale: tuple[float, float] = (0.8, 1.0), p: float = 0.5) -> None:
-        lo, hi = _check_range("scale", scale, None, 1.0)
+    def __init__(self, scale: tuple[float, float] = (0.8, 1.2), p: float = 0.5) -> None:
+        lo, hi = _check_range("scale", scale, None, None)
         if lo <= 0:
             raise ValueError(f"scale must be > 0, got ({lo}, {hi})")
         super().__init__((lo, hi), p)
+        self.code = "RZU" if lo >= 1.0 else "RZD" if hi <= 1.0 else "RZD+RZU"
+
+    @property
+    def codes(self) -> tuple[str, ...]:
+        return tuple(self.code.split("+"))
+
+    def without(self, codes):
+        if not set(self.codes) & set(codes):
+            return self
+        lo, hi = self.range
+        if lo < 1.0 and "RZD" not in codes:  # keep the zoom-out side
+            return Resize((lo, min(hi, 1.0)), self.p)
+        if hi > 1.0 and "RZU" not in codes:  # keep the zoom-in side
+            return Resize((max(lo, 1.0), hi), self.p)
+        return None
+
+    @classmethod
+    def matrix(cls, params, size):
+        s = params["scale"]
+        return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=s.dtype), size)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(scale={self.range}, p={self.p})"
 
 
-class ResizeUp(_Resize):
+class ResizeDown(Resize):
+    """Zoom out about the centre by ``scale`` <= 1 (RZD); the output keeps the input size."""
+
+    def __init__(self, scale: tuple[float, float] = (0.8, 1.0), p: float = 0.5) -> None:
+        lo, hi = _check_range("scale", scale, None, 1.0)
+        super().__init__((lo, hi), p)
+        self.code = "RZD"
+
+
+class ResizeUp(Resize):
     """Zoom in about the centre by ``scale`` >= 1 (RZU); the output keeps the input size."""
-
-    code = "RZU"
 
     def __init__(self, scale: tuple[float, float] = (1.0, 1.2), p: float = 0.5) -> None:
         super().__init__(_check_range("scale", scale, 1.0, None), p)
+        self.code = "RZU"
 
 
 TRANSFORMS: dict[str, type[Transform]] = {
     cls.__name__: cls
     for cls in (
         Brightness, Contrast, Saturation, Hue, Gamma, GaussianNoise, PatchRemoval, PointRemoval,
-        HorizontalFlip, VerticalFlip, Translate, Rotate, ResizeDown, ResizeUp,
+        HorizontalFlip, VerticalFlip, Translate, Rotate, Resize, ResizeDown, ResizeUp,
     )
 }
-CODES = frozenset(cls.code for cls in TRANSFORMS.values())
+# The supplement's ablation codes (Table 2), plus GAM and NOI for the two extra pixel ops.
+CODES = frozenset(("BRI", "CON", "SAT", "HUE", "FLP", "TRN", "ROT", "RZD", "RZU", "RMP", "RMI", "GAM", "NOI"))

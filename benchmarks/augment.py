@@ -98,7 +98,7 @@ def bench_floor(batch, pred, draws: int):
     pipe, gen = augundo.preset("kitti-completion"), torch.Generator().manual_seed(0)
     thetas = []
     for _ in range(draws):
-        a = augundo.functional.normalise_matrix(pipe(batch, generator=gen)[1].matrix, (h, w))
+        a = augundo.geometry.to_normalised(pipe(batch, generator=gen)[1].matrix, (h, w))
         dev = batch["image"].device
         thetas.append((torch.linalg.inv(a)[:, :2].float().to(dev), a[:, :2].float().to(dev)))
     it = iter(thetas * 2)

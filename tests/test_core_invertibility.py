@@ -19,6 +19,7 @@ import torch.nn.functional as F
 import augundo
 from augundo import (
     HorizontalFlip,
+    Resize,
     ResizeDown,
     ResizeUp,
     Rotate,
@@ -84,6 +85,7 @@ GEOMETRIC_CASES = {
     "rotate": lambda: [Rotate((-25.0, 25.0), p=1.0)],
     "resize_down": lambda: [ResizeDown((0.6, 0.9), p=1.0)],
     "resize_up": lambda: [ResizeUp((1.1, 1.4), p=1.0)],
+    "resize_both": lambda: [Resize((0.7, 1.3), p=0.5)],
     "all_geometric": lambda: [HorizontalFlip(p=1.0), Translate(0.1, p=1.0), Rotate((-20.0, 20.0), p=1.0),
                               ResizeDown((0.7, 0.9), p=1.0), ResizeUp((1.1, 1.2), p=1.0)],
     "mixed_flip_rotate": lambda: [HorizontalFlip(p=0.5), VerticalFlip(p=0.5), Rotate((-20.0, 20.0), p=0.5)],
@@ -338,7 +340,7 @@ def _documented_matrix(op, size: tuple[int, int]) -> torch.Tensor:
             a = np.deg2rad(float(p["angle"][b]))
             lin = torch.tensor([[np.cos(a), np.sin(a), 0], [-np.sin(a), np.cos(a), 0], [0, 0, 1]], dtype=torch.float64)
             m[b] = centre @ lin @ uncentre
-        elif op.name in ("ResizeDown", "ResizeUp"):  # zoom about the centre
+        elif op.name in ("Resize", "ResizeDown", "ResizeUp"):  # zoom about the centre
             s = float(p["scale"][b])
             m[b] = centre @ torch.diag(torch.tensor([s, s, 1.0], dtype=torch.float64)) @ uncentre
         else:
@@ -351,7 +353,7 @@ def test_matrix_is_the_ordered_product_of_the_documented_ops(case: str) -> None:
     """record.matrix == A_n ... A_1 with each A_k written here from the documented semantics."""
     _, _, _, record = run(case)
     expected = torch.eye(3, dtype=torch.float64).repeat(B, 1, 1)
-    geometric = {"HorizontalFlip", "VerticalFlip", "Translate", "Rotate", "ResizeDown", "ResizeUp"}
+    geometric = {"HorizontalFlip", "VerticalFlip", "Translate", "Rotate", "Resize", "ResizeDown", "ResizeUp"}
     for op in record.ops:
         if op.name in geometric:
             expected = _documented_matrix(op, (H, W)) @ expected
@@ -410,7 +412,8 @@ def test_intrinsics_hflip_exact_formula() -> None:
 
 @pytest.mark.parametrize("case", ALL_CASES)
 def test_sparse_points_moved_not_interpolated(case: str) -> None:
-    """Each point goes to the pixel containing A x_c, value unchanged; nearer wins; >= 99%."""
+    """Each point goes to the pixel containing A x_c, value unchanged; the nearer keeps a shared
+    pixel and the other takes a free pixel next to it; nothing is duplicated or interpolated."""
     _, batch, out, record = run(case)
     sp, got_map = batch["sparse_depth"], out["sparse_depth"]
     assert got_map.shape == sp.shape and got_map.dtype == sp.dtype
@@ -433,34 +436,43 @@ def test_sparse_points_moved_not_interpolated(case: str) -> None:
         nearest = torch.full((H * W,), float("inf"), dtype=torch.float64).scatter_reduce(0, flat, zin, "amin")
         targets = torch.unique(flat)
         got_flat = got.flatten().double()
-        # output points only where some point lands, with one of the values landing there
         out_idx = torch.nonzero(got_flat).squeeze(1)
+        assert len(out_idx) <= int(inview.sum()), f"sample {b}: more points out than came into view"
+        # every output point sits at, or one pixel from, the destination of a point with its value
         landing = {(int(f), float(v)) for f, v in zip(flat.tolist(), zin.tolist())}
         off = [int(i) for i in out_idx if (int(i), float(got_flat[i])) not in landing]
-        assert len(off) <= 0.01 * len(out_idx), f"sample {b}: {len(off)} points off their destination"
-        for i in off:  # a float32 rounding at a pixel boundary may move a point by one pixel, no more
-            same = (z == got_flat[i]).nonzero().squeeze(1)
-            near = (dest[same, 0] - i % W).abs().le(1) & (dest[same, 1] - i // W).abs().le(1)
+        for i in off:
+            same = (zin == got_flat[i]).nonzero().squeeze(1)
+            d = dest[inview][same]
+            near = (d[:, 0] - i % W).abs().le(1) & (d[:, 1] - i // W).abs().le(1)
             assert bool(near.any()), f"sample {b}: a point appeared at ({i // W}, {i % W}), far from where it belongs"
         if not removal:
             present = got_flat[targets] == nearest[targets]
             assert float(present.double().mean()) >= 0.99, f"sample {b}: only {float(present.double().mean()):.3f}"
-            assert len(out_idx) <= len(targets) + 0.01 * len(targets)
 
 
 def test_sparse_collisions_nearer_wins() -> None:
-    """Two points that land in one pixel: the smaller depth survives, not the last or the sum."""
+    """Two points that land in one pixel: the smaller depth keeps it, not the last or the sum; with
+    the "neighbour" rule the other moves to the free neighbour nearest its exact destination."""
     sp = torch.zeros(1, 1, 32, 64)
-    # ResizeDown 0.5 about the centre: x -> 0.5 x + 16, so columns 20 and 21 (centres 20.5, 21.5)
+    # Resize 0.5 about the centre: x -> 0.5 x + 16, so columns 20 and 21 (centres 20.5, 21.5)
     # go to 26.25 and 26.75: the same pixel 26; rows 10 -> 0.5*10.5 + 8 = 13.25 -> 13
     sp[0, 0, 10, 20], sp[0, 0, 10, 21] = 7.0, 3.0
     sp[0, 0, 10, 40], sp[0, 0, 10, 41] = 2.0, 9.0
-    pipe = augundo.Pipeline([ResizeDown((0.5, 0.5), p=1.0)])
-    out, _ = pipe({"image": torch.rand(1, 3, 32, 64), "sparse_depth": sp}, generator=0)
-    o = out["sparse_depth"][0, 0]
-    assert int((o > 0).sum()) == 2
-    assert float(o[13, 26]) == 3.0
-    assert float(o[13, 36]) == 2.0
+    batch = {"image": torch.rand(1, 3, 32, 64), "sparse_depth": sp}
+    drop, rec = augundo.Pipeline([ResizeDown((0.5, 0.5), p=1.0)], sparse_collisions="drop")(batch, generator=0)
+    o = drop["sparse_depth"][0, 0]
+    assert rec.options["sparse_collisions"] == "drop"
+    assert int((o > 0).sum()) == 2 and float(o[13, 26]) == 3.0 and float(o[13, 36]) == 2.0
+    moved, rec = augundo.Pipeline([ResizeDown((0.5, 0.5), p=1.0)])(batch, generator=0)
+    o = moved["sparse_depth"][0, 0]
+    assert rec.options["sparse_collisions"] == "neighbour"
+    assert int((o > 0).sum()) == 4 and float(o[13, 26]) == 3.0 and float(o[13, 36]) == 2.0
+    # 7 was headed for (26.25, 13.25): the nearest pixel centres are (26.5, 12.5) and (25.5, 13.5),
+    # at equal distance; the first in raster order of the neighbourhood wins the tie
+    assert float(o[12, 26]) == 7.0
+    # 9 was headed for (36.75, 13.25): (36.5, 12.5) and (37.5, 13.5) tie; raster order again
+    assert float(o[12, 36]) == 9.0
 
 
 def test_sparse_point_leaving_view_dropped() -> None:

@@ -19,6 +19,7 @@ from augundo import (
     Hue,
     PatchRemoval,
     PointRemoval,
+    Resize,
     ResizeDown,
     ResizeUp,
     Rotate,
@@ -108,55 +109,107 @@ def _mid_colours() -> torch.Tensor:
     return make_batch(low=0.35, high=0.65)["image"]
 
 
-def test_hue_zero_identity_and_luma_preserved() -> None:
-    x = _mid_colours()
+def test_hsv_red_shifted_by_a_tenth() -> None:
+    """The HSV hue shift, not a YIQ rotation: pure red + 0.1 of the circle is (1.0, 0.6, 0.0)
+    (YIQ gave (0.768, 0.25, 0.0))."""
+    red = torch.tensor([1.0, 0.0, 0.0]).view(1, 3, 1, 1).expand(1, 3, 2, 2).contiguous()
+    out, _, _ = one(Hue((0.1, 0.1), p=1.0), {"image": red})
+    assert torch.allclose(out["image"][0, :, 0, 0], torch.tensor([1.0, 0.6, 0.0]), atol=1e-6)
+
+
+def _saturated(seed: int, b: int = B) -> torch.Tensor:
+    """Images on the faces of the RGB cube: a channel at 0 or 1 and greys, where HSV branches."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(b, 3, 16, 24, generator=g)
+    pick = torch.randint(0, 4, (b, 3, 16, 24), generator=g)
+    x = torch.where(pick == 0, 0.0, torch.where(pick == 1, 1.0, x))
+    x[:, :, :2] = x[:, :1, :2]  # grey rows: every channel equal
+    x[:, 1, 2] = x[:, 0, 2]  # ties between the two largest channels
+    return x
+
+
+@pytest.mark.parametrize("images", ["random", "saturated", "smooth"])
+def test_hue_matches_kornia_adjust_hue(images: str) -> None:
+    x = {"random": torch.rand(B, 3, 16, 24, generator=torch.Generator().manual_seed(1)),
+         "saturated": _saturated(2), "smooth": make_batch()["image"]}[images]
+    for lo, hi in ((-0.5, 0.5), (-0.1, 0.1), (0.5, 0.5), (-0.5, -0.5)):
+        out, _, params = one(Hue((lo, hi), p=1.0), {"image": x}, seed=3)
+        ref = ke.adjust_hue(x, (2 * math.pi * params["shift"]).float())
+        assert (out["image"] - ref).abs().max() < 1e-5
+
+
+def test_hue_keeps_value_and_saturation_and_is_identity_at_zero() -> None:
+    x = make_batch()["image"]
     out, _, _ = one(Hue((0.0, 0.0), p=1.0), {"image": x})
     assert torch.allclose(out["image"], x, atol=1e-6)
-    for shift in (1 / 3, -0.2, 0.5):
-        out, _, _ = one(Hue((shift, shift), p=1.0), {"image": x})
-        y = out["image"]
-        assert 0.0 < float(y.min()) and float(y.max()) < 1.0  # nothing clamped: the luma must be kept exactly
-        assert torch.allclose(gray(y), gray(x), atol=1e-5), "hue must keep the luma (Y) unchanged"
-        assert (y - x).abs().max() > 0.05  # and it did change the colour
-        # the HSV hue moves by about |shift| of the circle (YIQ is a linear stand-in for HSV)
-        change = _hsv_hue_change(x, y).abs()
-        assert abs(float(change.median()) - abs(shift)) < 0.06
+    out, _, _ = one(Hue((0.23, 0.23), p=1.0), {"image": x})
+    hsv_x, hsv_y = kc.rgb_to_hsv(x), kc.rgb_to_hsv(out["image"])
+    assert torch.allclose(hsv_x[:, 1:], hsv_y[:, 1:], atol=1e-5)
+    change = torch.remainder(hsv_y[:, 0] - hsv_x[:, 0], 2 * math.pi) / (2 * math.pi)
+    assert torch.allclose(change[hsv_x[:, 1] > 0.05], torch.tensor(0.23), atol=1e-4)
 
 
-def test_hue_direction_matches_hsv_convention() -> None:
-    x = _mid_colours()
-    for shift in (0.1, 1 / 3, -0.1):
-        out, _, _ = one(Hue((shift, shift), p=1.0), {"image": x})
-        change = _hsv_hue_change(x, out["image"])
-        assert abs(float(change.median()) - shift) < 0.05, f"shift {shift}: hue moved {float(change.median()):.3f}"
-    # pure-ish red shifted by a third of the circle becomes green-ish (R -> G -> B order)
-    red = torch.tensor([0.7, 0.3, 0.3]).view(1, 3, 1, 1).expand(1, 3, 4, 4).contiguous()
-    out, _, _ = one(Hue((1 / 3, 1 / 3), p=1.0), {"image": red})
-    assert int(out["image"][0, :, 0, 0].argmax()) == 1
+def test_hue_only_touches_applied_samples() -> None:
+    x = make_batch(b=8)["image"]
+    out, _, params = one(Hue((-0.5, 0.5), p=0.5), {"image": x}, seed=4)
+    applied = params["applied"]
+    assert 0 < int(applied.sum()) < 8
+    assert torch.equal(out["image"][~applied], x[~applied])
+    assert bool(((out["image"][applied] - x[applied]).abs().amax(dim=(1, 2, 3)) > 0.01).all())
 
 
-def test_hue_round_trips_compose_exactly_when_fused() -> None:
-    """Three 1/3 shifts (or +a then -a) fuse into one matrix: the identity, with no clamping between."""
-    x = _mid_colours()
-    out, _ = augundo.Pipeline([Hue((1 / 3, 1 / 3), p=1.0)] * 3)(dict(image=x), generator=0)
-    assert torch.allclose(out["image"], x, atol=1e-5)
-    out, _ = augundo.Pipeline([Hue((0.27, 0.27), p=1.0), Hue((-0.27, -0.27), p=1.0)])(dict(image=x), generator=0)
-    assert torch.allclose(out["image"], x, atol=1e-5)
+# torchvision's definitions on float images, written out (torchvision itself does not install here)
+def tv_brightness(x, f):
+    return (f * x).clamp(0, 1)
 
 
-def test_colour_ops_clamp_once_after_fusion() -> None:
-    """Brightness x2 then x0.5 fused is the identity; applied one after the other with a clamp in
-    between it is not (values above 0.5 saturate). The library fuses, so it must be the identity."""
-    batch = make_batch()
-    x = batch["image"]
-    out, _ = augundo.Pipeline([Brightness((2.0, 2.0), p=1.0), Brightness((0.5, 0.5), p=1.0)])(batch, generator=0)
-    assert torch.allclose(out["image"], x, atol=1e-6)
-    assert float(x.max()) > 0.6  # the sequential clamped version would differ
-    out, _ = augundo.Pipeline([Contrast((1.8, 1.8), p=1.0), Brightness((1.4, 1.4), p=1.0)])(batch, generator=0)
-    y = out["image"]
-    assert float(y.min()) == 0.0 and float(y.max()) == 1.0  # clamped to [0, 1]
-    mean = gray(x).mean(dim=(2, 3), keepdim=True)
-    assert torch.allclose(y, (1.4 * (1.8 * x - 0.8 * mean)).clamp(0, 1), atol=1e-5)
+def tv_contrast(x, c):
+    return (c * x + (1 - c) * gray(x).mean(dim=(-3, -2, -1), keepdim=True)).clamp(0, 1)
+
+
+def tv_saturation(x, s):
+    return (s * x + (1 - s) * gray(x)).clamp(0, 1)
+
+
+def tv_hue(x, h):
+    return ke.adjust_hue(x, 2 * math.pi * h)
+
+
+def test_brightness_then_contrast_clamps_in_between() -> None:
+    """Brightness 1.5 then Contrast 0.5 on the pixel pair (0.9, 0.1): torchvision clamps after the
+    brightness, (1.0, 0.15), then blends with their mean: (0.7875, 0.3625); one fused matrix
+    clamped once would give (1.0, 0.45)."""
+    x = torch.tensor([0.9, 0.1]).view(1, 1, 1, 2).expand(1, 3, 1, 2).contiguous()
+    out, _ = augundo.Pipeline([Brightness((1.5, 1.5), p=1.0), Contrast((0.5, 0.5), p=1.0)])({"image": x}, generator=0)
+    assert torch.allclose(out["image"][0, 0, 0], torch.tensor([0.7875, 0.3625]), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_colour_chains_match_torchvision_in_sequence(seed: int) -> None:
+    """BRI, CON, SAT, HUE with wide per-sample ranges and p = 0.5, against the four definitions
+    applied one after the other with their clamps, sample by sample."""
+    x = torch.rand(6, 3, 20, 30, generator=torch.Generator().manual_seed(seed))
+    refs = [(Brightness, tv_brightness, (0.3, 2.0)), (Contrast, tv_contrast, (0.2, 2.0)),
+            (Saturation, tv_saturation, (0.0, 2.5)), (Hue, tv_hue, (-0.5, 0.5))]
+    order = torch.randperm(4, generator=torch.Generator().manual_seed(seed)).tolist()
+    chain = [refs[i] for i in order] * 2  # every op twice, in a random order
+    out, record = augundo.Pipeline([cls(r, p=0.5) for cls, _, r in chain])({"image": x}, generator=seed)
+    for b in range(x.shape[0]):
+        y = x[b:b + 1]
+        for (cls, ref, _), op in zip(chain, record.ops):
+            if bool(op.params["applied"][b]):
+                y = ref(y, op.params[cls.param][b:b + 1].float().view(1, 1, 1, 1) if cls is not Hue
+                        else op.params["shift"][b:b + 1].float())
+        assert (out["image"][b:b + 1] - y).abs().max() < 1e-5
+
+
+def test_colour_ops_with_the_identity_value_are_exact() -> None:
+    """A sample that is not applied gets factor 1: the cheap ops run on the whole batch, so their
+    identity must be exact, bit for bit."""
+    x = make_batch()["image"]
+    for cls in (Brightness, Contrast, Saturation):
+        out, _, _ = one(cls((1.0, 1.0), p=1.0), {"image": x})
+        assert torch.equal(out["image"], x), cls.__name__
 
 
 def test_fused_colour_chain_equals_sequential() -> None:
@@ -289,11 +342,13 @@ ALL_TRANSFORMS = {
     "Rotate": lambda p: Rotate((-20.0, 20.0), p=p),
     "ResizeDown": lambda p: ResizeDown((0.6, 0.9), p=p),
     "ResizeUp": lambda p: ResizeUp((1.1, 1.4), p=p),
+    "Resize": lambda p: Resize((0.7, 1.3), p=p),
 }
 EXPECTED_CODES = {
     "Brightness": "BRI", "Contrast": "CON", "Saturation": "SAT", "Hue": "HUE", "Gamma": "GAM",
     "GaussianNoise": "NOI", "PatchRemoval": "RMI", "PointRemoval": "RMP", "HorizontalFlip": "FLP",
     "VerticalFlip": "FLP", "Translate": "TRN", "Rotate": "ROT", "ResizeDown": "RZD", "ResizeUp": "RZU",
+    "Resize": "RZD+RZU",
 }
 
 
@@ -302,7 +357,7 @@ def test_every_code() -> None:
         t = make(0.5)
         assert type(t).__name__ == name and t.code == EXPECTED_CODES[name]
         assert getattr(augundo, name) is type(t)
-    assert set(augundo.CODES) == set(EXPECTED_CODES.values())
+    assert set(augundo.CODES) == {c for v in EXPECTED_CODES.values() for c in v.split("+")}
 
 
 @pytest.mark.parametrize("name", list(ALL_TRANSFORMS))
@@ -354,10 +409,18 @@ def test_sampled_values_cover_the_range_and_identity_where_not_applied() -> None
 EXPECTED_PRESETS = {
     "kitti-mono": ["BRI", "CON", "SAT", "HUE", "FLP", "TRN", "ROT"],
     "void-mono": ["BRI", "CON", "SAT", "HUE", "FLP", "ROT", "RZD"],
-    "kitti-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "TRN", "RZD", "RZU", "ROT"],
-    "void-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "FLP", "TRN", "ROT", "RZD", "RZU"],
+    "kitti-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "TRN", "RZD+RZU", "ROT"],
+    "void-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "FLP", "TRN", "ROT", "RZD+RZU"],
+    "voiced-completion": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "FLP", "TRN", "ROT", "RZD+RZU"],
+    "void-completion-mondi": ["BRI", "CON", "SAT", "HUE", "RMI", "RMP", "FLP", "FLP", "TRN", "ROT", "RZD+RZU"],
     "standard": ["BRI", "CON", "SAT", "HUE", "FLP"],
+    "void-standard": ["BRI", "CON", "SAT", "HUE", "FLP", "FLP"],
 }
+VOID = {"void-completion", "voiced-completion", "void-completion-mondi", "void-standard"}
+
+
+def test_every_preset_is_tested() -> None:
+    assert set(augundo.PRESETS) == set(EXPECTED_PRESETS)
 
 
 @pytest.mark.parametrize("name", list(EXPECTED_PRESETS))
@@ -370,24 +433,54 @@ def test_preset_contents(name: str) -> None:
     for code in ("BRI", "CON", "SAT"):
         assert by_code[code].range == (0.5, 1.5)
     assert by_code["HUE"].range == (-0.1, 0.1)
-    assert name in augundo.PRESETS
     flips = [type(t).__name__ for t in pipe.transforms if t.code == "FLP"]
-    assert ("VerticalFlip" in flips) == (name == "void-completion")  # vertical flips hurt on KITTI
+    assert ("VerticalFlip" in flips) == (name in VOID)  # vertical flips hurt on KITTI
 
 
 def test_preset_ranges_follow_the_supplement() -> None:
     def rng(name, code):
-        return [t for t in augundo.preset(name).transforms if t.code == code][0]
+        return [t for t in augundo.preset(name).transforms if code in t.codes][0]
     assert rng("kitti-mono", "ROT").range == (-30.0, 30.0) and rng("kitti-mono", "TRN").fraction == 0.3
     assert rng("void-mono", "ROT").range == (-10.0, 10.0) and rng("void-mono", "RZD").range == (0.8, 1.0)
     assert rng("kitti-completion", "ROT").range == (-20.0, 20.0)
-    assert rng("kitti-completion", "RZD").range == (0.8, 1.0) and rng("kitti-completion", "RZU").range == (1.0, 1.2)
-    assert rng("void-completion", "ROT").range == (-25.0, 25.0)
-    assert rng("void-completion", "RZD").range == (0.6, 1.0) and rng("void-completion", "RZU").range == (1.0, 1.1)
-    for name in ("kitti-completion", "void-completion"):
+    assert rng("kitti-completion", "RZD").range == (0.8, 1.2)  # one resize over the whole range
+    for name in ("void-completion", "voiced-completion", "void-completion-mondi"):
+        assert rng(name, "ROT").range == (-25.0, 25.0)
+    assert rng("void-completion", "RZU").range == (0.6, 1.1)
+    assert rng("voiced-completion", "RZU").range == (0.7, 1.1)
+    assert rng("void-completion-mondi", "RZD").range == (0.6, 1.1)
+    for name in ("kitti-completion", "void-completion", "voiced-completion", "void-completion-mondi"):
         assert rng(name, "RMI").range == (0.001, 0.005) and rng(name, "RMI").size == 5
-        assert rng(name, "RMP").range == (0.6, 0.7)
+        assert rng(name, "RMP").range == ((0.6, 0.95) if name == "void-completion-mondi" else (0.6, 0.7))
         assert rng(name, "TRN").fraction == 0.1
+
+
+def _scales(pipe: augundo.Pipeline, n: int = 20000) -> torch.Tensor:
+    out, record = pipe({"image": torch.rand(n, 3, 1, 1)}, generator=5)
+    return record.zoom
+
+
+def test_resize_is_one_decision_with_p_one_half() -> None:
+    """kitti-completion's "resizing factors between 0.8 to 1.2": half the samples are resized, by a
+    factor uniform over 0.8-1.2 (two independent ops resized 75%, and 25% got a product)."""
+    pipe = augundo.Pipeline([t for t in augundo.preset("kitti-completion").transforms if "RZD" in t.codes])
+    assert len(pipe) == 1
+    s = _scales(pipe)
+    resized = s[(s - 1).abs() > 1e-12]
+    assert abs(len(resized) / len(s) - 0.5) < 0.015
+    assert 0.8 <= float(resized.min()) < 0.801 and 1.199 < float(resized.max()) <= 1.2
+    assert abs(float((resized < 1).double().mean()) - 0.5) < 0.02  # uniform: half of (0.8, 1.2) is below 1
+    assert abs(float(resized.mean()) - 1.0) < 0.005
+
+
+def test_disabling_one_resize_code_keeps_the_other_side() -> None:
+    for off, lo, hi in (("RZD", 1.0, 1.2), ("RZU", 0.8, 1.0)):
+        pipe = augundo.preset("kitti-completion", disable=[off, "ROT", "TRN", "FLP"])
+        s = _scales(augundo.Pipeline([t for t in pipe.transforms if t.code in ("RZD", "RZU")]))
+        resized = s[(s - 1).abs() > 1e-12]
+        assert abs(len(resized) / len(s) - 0.5) < 0.015  # still one decision with p = 0.5
+        assert lo <= float(resized.min()) and float(resized.max()) <= hi
+    assert not any(t.code.startswith("RZ") for t in augundo.preset("kitti-completion", disable="RZD,RZU").transforms)
 
 
 def test_preset_disable() -> None:
@@ -396,7 +489,7 @@ def test_preset_disable() -> None:
     assert not any(isinstance(t, (HorizontalFlip, VerticalFlip)) for t in pipe.transforms)
     assert pipe.codes == [c for c in EXPECTED_PRESETS["void-completion"] if c != "FLP"]
     pipe = augundo.preset("kitti-completion", disable=["ROT", "RMP", "BRI"])
-    assert pipe.codes == ["CON", "SAT", "HUE", "RMI", "FLP", "TRN", "RZD", "RZU"]
+    assert pipe.codes == ["CON", "SAT", "HUE", "RMI", "FLP", "TRN", "RZD+RZU"]
     assert augundo.preset("standard", disable=[]).codes == EXPECTED_PRESETS["standard"]
     # disabling everything leaves an identity pipeline
     pipe = augundo.preset("standard", disable=["BRI", "CON", "SAT", "HUE", "FLP"])

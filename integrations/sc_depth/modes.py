@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import torch
 
 import augundo
-from augundo import functional as Fn
+from augundo import geometry
 
 
 @dataclass
@@ -91,22 +91,18 @@ def sc_depth_standard_matrix(batch: int, size: tuple[int, int], generator: torch
     sw, sh = (w * s[:, 0]).floor(), (h * s[:, 1]).floor()
     ox = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sw - w + 1)).floor()
     oy = (torch.rand(batch, generator=generator, dtype=torch.float64) * (sh - h + 1)).floor()
-    scale = Fn.eye(batch)
+    scale = geometry.identity(batch)
     scale[:, 0, 0], scale[:, 1, 1] = sw / w, sh / h
-    return Fn.translation(-ox, -oy) @ scale @ flip_matrix  # resize, then crop at (ox, oy)
+    return geometry.translation(-ox, -oy) @ scale @ flip_matrix  # resize, then crop at (ox, oy)
 
 
 def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:
-    """Warp every frame of the snippet once with the same per-sample matrix (augundo's kernels)."""
-    size = tuple(snippet.tgt.shape[-2:])
-    n = 1 + len(snippet.refs)
-    stacked = matrix.repeat(n, 1, 1)
-    theta_inv = torch.linalg.inv(Fn.normalise_matrix(stacked, size))
-    groups = Fn.ExactGroups.from_matrix(stacked, size)
-    frames = torch.cat([snippet.tgt, *snippet.refs])
-    warped = Fn.warp(frames, theta_inv, groups, mode="bilinear", padding_mode="border").chunk(n)
-    k = _mirror_world(Fn.intrinsics_after(matrix, snippet.K), matrix)
-    return Snippet(warped[0], list(warped[1:]), k)
+    """Warp every frame of the snippet once with the same per-sample matrix (``augundo.apply_matrix``:
+    one bilinear resampling, flips as index ops, exact K')."""
+    refs = torch.stack(snippet.refs, 1)  # (B,R,3,H,W): the references follow the target's geometry
+    out, _ = augundo.apply_matrix({"image": snippet.tgt, "intrinsics": snippet.K, "refs": refs}, matrix,
+                                  extra={"refs": "image"})
+    return Snippet(out["image"], list(out["refs"].unbind(1)), _mirror_world(out["intrinsics"], matrix))
 
 
 def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator) -> Views:

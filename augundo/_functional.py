@@ -17,7 +17,6 @@ OpenCV / KITTI intrinsics put pixel centres at integer coordinates, ``x_cv = x -
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -25,12 +24,6 @@ import torch.nn.functional as F
 
 # ITU-R 601 luma weights, as torchvision's rgb_to_grayscale.
 GRAY_WEIGHTS = (0.299, 0.587, 0.114)
-# RGB -> YIQ; hue is a rotation of the (I, Q) chroma plane.
-_RGB_TO_YIQ = (
-    (0.299, 0.587, 0.114),
-    (0.595716, -0.274453, -0.321263),
-    (0.211456, -0.522591, 0.311135),
-)
 
 
 # --------------------------------------------------------------------------- matrices
@@ -82,11 +75,39 @@ def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Te
         (B,3,3) new tensor, same dtype and device as ``intrinsics``. A flip gives
         ``fx' = -fx, cx' = W - 1 - cx``; a rotation gives a K that is not upper-triangular.
     """
+    return _opencv(matrix).to(intrinsics.dtype).to(intrinsics.device) @ intrinsics  # on K's device, no sync
+
+
+def _opencv(matrix: torch.Tensor) -> torch.Tensor:
+    """``T(-1/2) A T(1/2)``: the map in OpenCV pixel coordinates (centres at integers), float64 CPU."""
     shift = torch.eye(3, dtype=torch.float64)
     shift[:2, 2] = 0.5
-    unshift = torch.linalg.inv(shift)
-    tat = (unshift @ matrix.to(torch.float64) @ shift).to(intrinsics.device, intrinsics.dtype)  # small, CPU-built
-    return tat @ intrinsics  # on K's device, no host sync; differentiable in K
+    return torch.linalg.inv(shift) @ matrix.detach().to("cpu", torch.float64) @ shift
+
+
+def intrinsics_after_camera_zoom(matrix: torch.Tensor, zoom: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+    """Intrinsics when the zoom ``s`` of ``A`` is modelled as camera motion (depth divided by ``s``).
+
+    ``A_cv = T(-1/2) A T(1/2) = M Z`` with ``Z`` the zoom by ``s`` about the principal point
+    ``c = (K_02, K_12) / K_22``; returns ``M K = A_cv Z^-1 K``. Then for every pixel ``x`` with
+    depth ``d`` and ray ``r = K^-1 x``, the augmented pixel ``A_cv x`` with depth ``d / s``
+    back-projects through ``K'`` to ``(d / s) (s r + (1 - s) e3) = (X, Y, Z / s)``.
+
+    Args:
+        matrix: (B,3,3) original -> augmented continuous pixel map.
+        zoom: (B,) float64 ``s = sqrt(|det A|)``.
+        intrinsics: (B,3,3).
+
+    Returns:
+        (B,3,3) new tensor, dtype and device of ``intrinsics``.
+    """
+    k = intrinsics
+    inv_s = (1.0 / zoom).to(k.dtype).to(k.device)[:, None]  # (B,1)
+    centre = k[:, :2, 2] / k[:, 2, 2:3]  # (B,2) principal point, OpenCV pixels
+    z_inv = torch.eye(3, dtype=k.dtype, device=k.device).repeat(k.shape[0], 1, 1)
+    z_inv[:, :2, :2] = z_inv[:, :2, :2] * inv_s[:, :, None]
+    z_inv[:, :2, 2] = (1 - inv_s) * centre
+    return _opencv(matrix).to(k.dtype).to(k.device) @ z_inv @ k
 
 
 @dataclass(frozen=True)
@@ -137,7 +158,7 @@ def _grid_terms(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, 
     With ``row_coefficient`` the first element is ``a_k`` itself, (B,1,1).
     """
     h, w = size
-    t = theta[:, :2, :].to(device, dtype)
+    t = theta[:, :2, :].to(dtype).to(device)  # cast on the CPU: devices without float64 never see it
     u = (torch.arange(w, device=device, dtype=dtype) * 2 + 1) / w - 1
     v = (torch.arange(h, device=device, dtype=dtype) * 2 + 1) / h - 1
     return [(t[:, k, 0, None, None] if row_coefficient else t[:, k, 0, None, None] * u,
@@ -148,23 +169,29 @@ def inside_mask(theta: torch.Tensor, size: tuple[int, int], device: torch.device
     """(B,1,h,w) bool: where the grid of ``theta`` lies inside [-1, 1]^2 (the input's extent).
 
     Each plane is ``a u + c(v)``, affine in the column coordinate u, so on every row the inside
-    points form one interval of u: ``lo(v) <= u <= hi(v)``. The mask is two comparisons against
-    per-row bounds instead of evaluating and testing both planes at every pixel. Computed in
-    float64, so it agrees with the float32 grid up to rounding at the very edge, where border
-    padding makes the sample the edge pixel anyway.
+    points form one interval of u: ``lo(v) <= u <= hi(v)``, i.e. one interval of column indices.
+    The bounds are computed on the CPU in float64 and turned into integer columns, so the mask is
+    two integer comparisons per pixel on the device, exact on devices without float64 too. At the
+    very edge it may differ from the float32 grid by rounding, where border padding makes the
+    sample the edge pixel anyway.
     """
     h, w = size
-    u = (torch.arange(w, device=device, dtype=torch.float64) * 2 + 1) / w - 1
-    lo = torch.full((theta.shape[0], h, 1), -torch.inf, dtype=torch.float64, device=device)
+    lo = torch.full((theta.shape[0], h, 1), -torch.inf, dtype=torch.float64)
     hi = torch.full_like(lo, torch.inf)
-    for (a, col) in _grid_terms(theta, size, torch.float64, device, row_coefficient=True):
+    for (a, col) in _grid_terms(theta.detach().to("cpu"), size, torch.float64, torch.device("cpu"), row_coefficient=True):
         a = a.expand_as(col)  # (B,h,1)
         safe = torch.where(a == 0, 1.0, a)
         left, right = (-1 - col) / safe, (1 - col) / safe
         lo_k = torch.where(a > 0, left, torch.where(a < 0, right, torch.where(col.abs() <= 1, -torch.inf, torch.inf)))
         hi_k = torch.where(a > 0, right, torch.where(a < 0, left, torch.where(col.abs() <= 1, torch.inf, -torch.inf)))
         lo, hi = torch.maximum(lo, lo_k), torch.minimum(hi, hi_k)
-    return ((u >= lo) & (u <= hi)).unsqueeze(1)
+    # column j has u_j = (2j + 1)/w - 1, so u_j >= lo  <=>  j >= (w (lo + 1) - 1) / 2
+    first = ((w * (lo + 1) - 1) / 2).ceil().clamp(0, w)
+    last = ((w * (hi + 1) - 1) / 2).floor().clamp(-1, w - 1)
+    first = torch.where(lo > hi, float(w), first).to(torch.int32).to(device)
+    last = last.to(torch.int32).to(device)
+    j = torch.arange(w, dtype=torch.int32, device=device)
+    return ((j >= first) & (j <= last)).unsqueeze(1)
 
 
 def affine_grid(theta: torch.Tensor, size: tuple[int, int], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -269,50 +296,74 @@ def warp(
 
 
 # --------------------------------------------------------------------------- colour
+#
+# Each colour op is torchvision's definition (``torchvision.transforms.functional.adjust_*`` on a
+# float image), applied in sequence and clamped to [0, 1] after every op, batched with one value
+# per sample. Every kernel writes into ``image`` (the caller owns it) and returns it.
+
+
+def per_sample(value: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(B,) CPU float64 -> (B,1,1,1) in ``like``'s dtype on its device (cast on the CPU first, so
+    devices without float64 never see it)."""
+    return value.to(like.dtype).to(like.device)[:, None, None, None]
 
 
 def gray_weights(dtype: torch.dtype = torch.float64) -> torch.Tensor:
     return torch.tensor(GRAY_WEIGHTS, dtype=dtype)
 
 
-def saturation_matrix(factor: torch.Tensor) -> torch.Tensor:
-    """``s I + (1 - s) 1 w^T`` (B,3,3): blend with the luma, as torchvision's adjust_saturation."""
-    w = gray_weights(factor.dtype)
-    s = factor[:, None, None]
-    return s * torch.eye(3, dtype=factor.dtype) + (1 - s) * torch.ones(3, 1, dtype=factor.dtype) * w
+def brightness_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """``clamp(f x, 0, 1)`` (adjust_brightness). ``factor`` (B,) >= 0; image in [0, 1], so only the
+    upper bound can be crossed."""
+    return image.mul_(per_sample(factor, image)).clamp_(max=1.0)
 
 
-def hue_matrix(shift: torch.Tensor) -> torch.Tensor:
-    """Rotate chroma by ``2 pi shift`` in YIQ (B,3,3). Linear, so it fuses with the other colour ops.
+def contrast_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """``clamp(c x + (1 - c) mean(gray(x)), 0, 1)`` (adjust_contrast): the mean luma of each image
+    as it is at this point of the chain. ``factor`` (B,) >= 0."""
+    mean = image.mean(dim=(2, 3)) @ gray_weights(image.dtype).to(image.device)  # (B,) = mean of gray
+    c = per_sample(factor, image)
+    return image.mul_(c).add_((1 - c) * mean[:, None, None, None]).clamp_(0.0, 1.0)
 
-    torchvision's adjust_hue shifts H in HSV, which is not linear; the YIQ rotation keeps luma
-    and saturation and is the usual linear stand-in (as in kornia's and DALI's hue matrices).
-    The direction matches HSV's: a positive shift of 1/3 takes red towards green. In the (I, Q)
-    plane HSV hue runs clockwise, hence the minus sign.
+
+def saturation_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """``clamp(s x + (1 - s) gray(x), 0, 1)`` (adjust_saturation), as one 3x3 per sample
+    ``s I + (1 - s) 1 w^T``. ``factor`` (B,) >= 0; 0 gives grey."""
+    w = gray_weights(torch.float64)
+    s = factor.to(torch.float64)[:, None, None]
+    m = s * torch.eye(3, dtype=torch.float64) + (1 - s) * torch.ones(3, 1, dtype=torch.float64) * w
+    b, c, h, wd = image.shape
+    flat = image.view(b, c, h * wd)
+    out = torch.bmm(m.to(image.dtype).to(image.device), flat)
+    return flat.copy_(out.clamp_(0.0, 1.0)).view(b, c, h, wd)
+
+
+def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Shift the HSV hue by ``shift`` (B,) of the circle, in [-0.5, 0.5] (adjust_hue).
+
+    Value (max) and saturation (hence min) are kept. The hue in sextants, ``h6 in [-1, 5]``, is
+    torchvision's piecewise formula with its tie order (red, then green, then blue); the shifted
+    hue is turned back into RGB with the closed form of ``hsv_to_rgb``:
+    ``out_c = min + (max - min) * clamp(|((h6 + 6 shift + n_c) mod 6) - 3| - 1, 0, 1)`` with
+    ``n = 0, 4, 2`` for R, G, B. Only arithmetic, no ``where``/``gather`` (slow on CPU).
+    Agrees with ``kornia.enhance.adjust_hue(x, 2*pi*shift)`` to about 1e-6.
     """
-    t = torch.tensor(_RGB_TO_YIQ, dtype=shift.dtype)
-    ang = -2 * math.pi * shift
-    rot = eye(shift.shape[0], shift.dtype)
-    rot[:, 1, 1], rot[:, 1, 2] = torch.cos(ang), -torch.sin(ang)
-    rot[:, 2, 1], rot[:, 2, 2] = torch.sin(ang), torch.cos(ang)
-    return torch.linalg.inv(t) @ rot @ t
-
-
-def apply_colour(image: torch.Tensor, matrix: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
-    """``clamp(M x + o, 0, 1)`` per pixel, one batched matrix product.
-
-    Args:
-        image: (B,3,H,W) float.
-        matrix: (B,3,3); offset: (B,3).
-
-    Returns:
-        (B,3,H,W) new tensor in [0, 1].
-    """
-    b, c, h, w = image.shape
-    m = matrix.to(image.device, image.dtype)
-    o = offset.to(image.device, image.dtype)
-    out = torch.baddbmm(o[:, :, None], m, image.reshape(b, c, h * w))
-    return out.clamp_(0.0, 1.0).view(b, c, h, w)
+    r, g, b = image.unbind(1)
+    high, low = image.amax(1), image.amin(1)
+    delta = high - low
+    is_r = torch.eq(r, high).to(image.dtype)
+    is_g = torch.eq(g, high).to(image.dtype).sub_(is_r).clamp_(min=0.0)  # green is max, red is not
+    h = (g - b).mul_(is_r)
+    h.addcmul_((b - r).add_(delta, alpha=2.0), is_g)
+    is_b = is_r.add_(is_g).neg_().add_(1.0)
+    h.addcmul_((r - g).add_(delta, alpha=4.0), is_b)
+    h.div_(delta.clamp(min=torch.finfo(image.dtype).tiny))  # grey pixels: 0 / tiny = 0
+    h.add_(per_sample(6 * shift, image)[:, 0])
+    for c, n in enumerate((0.0, 4.0, 2.0)):
+        k = h + n
+        k.sub_(k.mul(1.0 / 6.0).floor_(), alpha=6.0).sub_(3.0).abs_().sub_(1.0).clamp_(0.0, 1.0)
+        torch.addcmul(low, delta, k, out=image[:, c])
+    return image
 
 
 # --------------------------------------------------------------------------- occlusion
@@ -389,19 +440,25 @@ def scatter_points(
     shape: tuple[int, int, int, int],
     value_scale: torch.Tensor | None = None,
     keep: torch.Tensor | None = None,
+    collisions: str = "neighbour",
 ) -> torch.Tensor:
-    """Move sparse points through ``A`` without interpolation (nearest-wins z-buffer).
+    """Move sparse points through ``A`` without interpolation; values are never changed.
 
     Each point goes to the pixel containing ``A (j + 0.5, i + 0.5)``; points leaving the view
-    are dropped; when several land on one pixel the smallest depth wins
-    (``scatter_reduce(..., "amin")``).
+    (or not kept) are dropped. When several land on one pixel the nearest (smallest depth) keeps
+    it (``scatter_reduce(..., "amin")``; equal depths: the first in raster order). With
+    ``collisions="neighbour"`` each displaced point then takes the free pixel of the 3x3
+    neighbourhood of its pixel whose centre is nearest to its exact destination (contention for
+    a free pixel again goes to the nearest depth); a point with no free neighbour is dropped.
+    ``"drop"`` drops every displaced point.
 
     Args:
         points: the points to move.
-        matrix: (B,3,3) original -> augmented map.
+        matrix: (B,3,3) original -> augmented map, in this map's pixel coordinates.
         shape: (B,1,H,W) of the output.
         value_scale: optional (B,) divisor of the values (depth scaling under a zoom).
         keep: optional (N,) bool, the points to keep (point removal).
+        collisions: ``"neighbour"`` (default) or ``"drop"``.
 
     Returns:
         (B,1,H,W) map, 0 where no point; same dtype and device as ``points.z``.
@@ -409,7 +466,7 @@ def scatter_points(
     b, c, h, w = shape
     dev = points.z.device
     # float32 is exact for flips (x + 0.5 and W - x are representable) and ample otherwise
-    coef = matrix[:, :2, :].reshape(b, 6).to(dev, torch.float32)[points.b]  # (N,6)
+    coef = matrix[:, :2, :].reshape(b, 6).to(torch.float32).to(dev)[points.b]  # (N,6)
     x = points.j.to(torch.float32).add_(0.5)
     y = points.i.to(torch.float32).add_(0.5)
     xd = torch.addcmul(coef[:, 2], coef[:, 0], x).addcmul_(coef[:, 1], y)
@@ -419,8 +476,60 @@ def scatter_points(
         inside &= keep
     # points that leave the view (or are removed) go to one extra dump slot: no compaction pass
     dump = b * c * h * w
-    dest = torch.where(inside, points.b * (h * w) + yd.long() * w + xd.long(), dump)  # coords >= 0: trunc == floor
-    z = points.z if value_scale is None else points.z / value_scale.to(dev, points.z.dtype)[points.b]
+    px, py = xd.long(), yd.long()  # coords >= 0 where inside: trunc == floor
+    dest = torch.where(inside, points.b * (h * w) + py * w + px, dump)
+    z = points.z if value_scale is None else points.z / value_scale.to(points.z.dtype).to(dev)[points.b]
     out = torch.zeros(dump + 1, dtype=points.z.dtype, device=dev)
     out.scatter_reduce_(0, dest, z, reduce="amin", include_self=False)
+    out[dump] = 0
+    if collisions == "neighbour" and int(torch.count_nonzero(out)) < int(inside.sum()):
+        _place_displaced(out, dest, z, inside, xd, yd, px, py, points.b, (h, w))
     return out[:dump].view(b, c, h, w)
+
+
+# the 8 neighbours of a pixel, as (dx, dy)
+_NEIGHBOURS = ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
+
+
+def _first_per_key(keys: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """(M,) bool: for each distinct key, the entry with the smallest z (ties: the first)."""
+    order = torch.argsort(z, stable=True)
+    order = order[torch.argsort(keys[order], stable=True)]
+    sk = keys[order]
+    first = torch.ones_like(sk, dtype=torch.bool)
+    first[1:] = sk[1:] != sk[:-1]
+    win = torch.zeros_like(first)
+    win[order[first]] = True
+    return win
+
+
+def _place_displaced(out, dest, z, inside, xd, yd, px, py, sample, size) -> None:
+    """Give each point that lost its pixel the nearest free pixel of its 3x3 neighbourhood (in place)."""
+    h, w = size
+    dump = out.numel() - 1
+    hit = inside & (out[dest] == z)  # holds the minimum of its pixel
+    if int(hit.sum()) > int(torch.count_nonzero(out)):  # equal depths on one pixel: one owner each
+        idx = hit.nonzero().squeeze(1)
+        hit[idx[~_first_per_key(dest[idx], z[idx])]] = False
+    lost = (inside & ~hit).nonzero().squeeze(1)
+    d = torch.tensor(_NEIGHBOURS, device=out.device)  # (8,2)
+    cx, cy = px[lost, None] + d[:, 0], py[lost, None] + d[:, 1]  # (M,8) candidate pixels
+    ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+    dist = (cx + 0.5 - xd[lost, None]) ** 2 + (cy + 0.5 - yd[lost, None]) ** 2
+    dist = dist.masked_fill(~ok, torch.inf)
+    order = torch.argsort(dist, dim=1, stable=True)  # ties: raster order of the neighbourhood
+    keys = (sample[lost, None] * (h * w) + cy * w + cx).masked_fill(~ok, dump).gather(1, order)  # nearest first
+    usable = ok.gather(1, order)
+    zl = z[lost]
+    remaining = torch.arange(lost.numel(), device=out.device)
+    for r in range(len(_NEIGHBOURS)):
+        if remaining.numel() == 0:
+            break
+        k = keys[remaining, r]
+        free = usable[remaining, r] & (out[k] == 0)
+        cand = free.nonzero().squeeze(1)
+        win = cand[_first_per_key(k[cand], zl[remaining[cand]])]
+        out[k[win]] = zl[remaining[win]]
+        placed = torch.zeros_like(free)
+        placed[win] = True
+        remaining = remaining[~placed]

@@ -1,0 +1,94 @@
+"""Public, stable builders of geometric maps, for :func:`augundo.apply_matrix` and your own code.
+
+Convention (the one place it is written down): pixel (row ``i``, column ``j``) spans
+``[j, j+1) x [i, i+1)`` in *continuous pixel coordinates*, so its centre is ``(j + 0.5, i + 0.5)``
+and an image of width ``W`` covers ``[0, W)``. A map ``A`` (B,3,3) takes ``(x, y, 1)`` of the
+original image to the augmented one; a horizontal flip is ``x -> W - x``. In the normalised
+coordinates of ``grid_sample`` (``align_corners=False``, ``u = 2x/W - 1``) the same map is
+``N A N^-1``, which does not depend on the resolution. OpenCV / KITTI intrinsics put pixel centres
+at integer coordinates, so ``K' = T(-1/2) A T(1/2) K`` (:func:`intrinsics_after`).
+
+Every builder takes per-sample (B,) tensors and returns a (B,3,3) float64 CPU tensor; compose
+maps with ``@`` (the right-hand one acts first).
+
+    >>> import torch
+    >>> from augundo import geometry
+    >>> flip = geometry.hflip(torch.tensor([True, False]), width=8)
+    >>> zoom = geometry.scaling(torch.tensor([2.0, 1.0]), size=(4, 8))
+    >>> (zoom @ flip)[0]
+    tensor([[-2.,  0., 12.],
+            [ 0.,  2., -2.],
+            [ 0.,  0.,  1.]], dtype=torch.float64)
+"""
+from __future__ import annotations
+
+import torch
+
+from . import _functional as Fn
+
+__all__ = ["about_centre", "hflip", "identity", "intrinsics_after", "rotation", "scaling", "to_normalised",
+           "translation", "vflip"]
+
+
+def _f64(x: torch.Tensor) -> torch.Tensor:
+    return torch.as_tensor(x).detach().to("cpu", torch.float64)
+
+
+def identity(batch: int) -> torch.Tensor:
+    """(B,3,3) identities."""
+    return Fn.eye(batch)
+
+
+def translation(tx: torch.Tensor, ty: torch.Tensor) -> torch.Tensor:
+    """Shift by ``tx``, ``ty`` (B,) pixels: ``x -> x + tx``."""
+    return Fn.translation(_f64(tx), _f64(ty))
+
+
+def about_centre(linear: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """A 2x2 linear map (B,2,2) acting about the image centre ``(W/2, H/2)`` of an (H, W) image."""
+    return Fn.about_centre(_f64(linear), size)
+
+
+def scaling(scale: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Zoom by ``scale`` (B,) about the image centre (> 1 zooms in); the output keeps the size."""
+    s = _f64(scale)
+    return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=torch.float64), size)
+
+
+def rotation(degrees: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Rotate by ``degrees`` (B,) about the image centre, counter-clockwise as displayed."""
+    a = torch.deg2rad(_f64(degrees))
+    c, s = torch.cos(a), torch.sin(a)
+    return Fn.about_centre(torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2), size)
+
+
+def _flip(applied: torch.Tensor, extent: int, axis: int) -> torch.Tensor:
+    on = torch.as_tensor(applied, dtype=torch.bool).to("cpu")
+    m = Fn.eye(on.shape[0])
+    m[:, axis, axis] = torch.where(on, -1.0, 1.0)
+    m[:, axis, 2] = torch.where(on, float(extent), 0.0)
+    return m
+
+
+def hflip(applied: torch.Tensor, width: int) -> torch.Tensor:
+    """``x -> W - x`` where ``applied`` (B,) bool is True (exact: an index op when applied)."""
+    return _flip(applied, width, 0)
+
+
+def vflip(applied: torch.Tensor, height: int) -> torch.Tensor:
+    """``y -> H - y`` where ``applied`` (B,) bool is True."""
+    return _flip(applied, height, 1)
+
+
+def to_normalised(matrix: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``N A N^-1``: the map in ``grid_sample`` coordinates (align_corners=False), resolution-free."""
+    return Fn.normalise_matrix(_f64(matrix), size)
+
+
+def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
+    """OpenCV-convention intrinsics of the image seen through ``matrix``: ``T(-1/2) A T(1/2) K``.
+
+    Returns a new (B,3,3) tensor with ``intrinsics``' dtype and device. A flip gives
+    ``fx' = -fx, cx' = W - 1 - cx``; a rotation gives a K that is not upper-triangular.
+    """
+    return Fn.intrinsics_after(matrix, intrinsics)

@@ -1,0 +1,126 @@
+"""Test-time augmentation with geometric undo and validity masks.
+
+``tta`` runs a model on ``n`` copies of a batch (the original one and ``n - 1`` augmented by a
+pipeline), undoes each prediction into the original frame, and merges the copies per pixel over
+those in which that pixel was seen. Copies are batched: ``chunk`` of them go through the model in
+one call (all by default), so n copies cost one forward pass of n*B samples.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import NamedTuple
+
+import torch
+
+from ._checks import check_batch
+from .pipeline import Pipeline, make_generator
+from .transforms import is_integer
+
+_MERGES = ("mean", "median")
+
+
+class TTAResult(NamedTuple):
+    """What :func:`tta` returns.
+
+    Attributes:
+        pred: (B,C,h,w) the merged prediction in the original frame.
+        count: (B,1,h,w) int64, how many copies saw each pixel (>= 1: the original copy sees all).
+        spread: (B,C,h,w) over those copies: the standard deviation (``merge="mean"``) or the
+            median absolute deviation from the median (``merge="median"``); 0 where count is 1.
+    """
+
+    pred: torch.Tensor
+    count: torch.Tensor
+    spread: torch.Tensor
+
+
+def _repeat(batch: Mapping, b: int, n: int) -> dict:
+    """Each (B, ...) tensor of the batch stacked ``n`` times along the batch (copy-major)."""
+    return {k: v.repeat(n, *([1] * (v.ndim - 1))) if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b else v
+            for k, v in batch.items()}
+
+
+def _chunks(batch: Mapping, out: Mapping, b: int, n: int, chunk: int):
+    """The model inputs of copies [i, i + chunk): copy 0 is ``batch``, the others come from ``out``."""
+    keys = [k for k, v in out.items() if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b * (n - 1)]
+    full = {k: torch.cat([batch[k], out[k]]) if k in keys else out[k] for k in out}
+    for i in range(0, n, chunk):
+        j = min(n, i + chunk)
+        yield {k: (v[i * b:j * b] if k in keys else v) for k, v in full.items()}
+
+
+def tta(
+    predict: Callable[[dict], torch.Tensor],
+    batch: Mapping[str, torch.Tensor],
+    pipe: Pipeline,
+    n: int = 8,
+    merge: str = "mean",
+    generator: torch.Generator | int | None = None,
+    chunk: int | None = None,
+) -> TTAResult:
+    """Predict on ``n`` copies (the original included), undo each, merge over valid copies.
+
+    Args:
+        predict: the model, ``predict(batch_dict) -> (B',C,h,w)``; it receives the augmented
+            batch dict (``"image"``, and ``"sparse_depth"``/``"intrinsics"`` where given, already
+            augmented) for ``B' = chunk * B`` samples. The output may be at any size
+            :meth:`Record.undo` accepts.
+        batch: as for :meth:`Pipeline.__call__`.
+        pipe: the augmentation of the ``n - 1`` extra copies (e.g. a flip and a small zoom).
+            Under ``scale_depth`` the undone depth is rescaled, as :meth:`Record.undo` does.
+        n: copies, >= 1 (1 is the plain prediction).
+        merge: ``"mean"`` or ``"median"`` per pixel over the copies that saw it.
+        generator: CPU generator or seed for the augmentation.
+        chunk: copies per ``predict`` call (default: all ``n`` in one call); lower it when
+            ``n * B`` samples do not fit in memory.
+
+    Returns:
+        :class:`TTAResult` ``(pred, count, spread)``.
+
+    Example:
+        >>> import torch, augundo
+        >>> pipe = augundo.Pipeline([augundo.HorizontalFlip(p=0.5)])
+        >>> batch = {"image": torch.rand(2, 3, 16, 32)}
+        >>> res = augundo.tta(lambda b: b["image"][:, :1], batch, pipe, n=4, generator=0)
+        >>> torch.allclose(res.pred, batch["image"][:, :1]), int(res.count.min())
+        (True, 4)
+    """
+    if not isinstance(pipe, Pipeline):
+        raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
+    if not callable(predict):
+        raise TypeError(f"predict must be callable (batch dict -> tensor), got {type(predict).__name__}")
+    if not is_integer(n) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if merge not in _MERGES:
+        raise ValueError(f"merge must be one of {_MERGES}, got {merge!r}")
+    n = int(n)
+    chunk = n if chunk is None else chunk
+    if not is_integer(chunk) or chunk < 1:
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    batch, (b, _, _) = check_batch(batch)
+    if n == 1:
+        pred = predict(dict(batch))
+        ones = torch.ones(b, 1, *pred.shape[-2:], dtype=torch.int64, device=pred.device)
+        return TTAResult(pred, ones, torch.zeros_like(pred))
+    out, record = pipe(_repeat(batch, b, n - 1), generator=make_generator(generator))
+    preds = torch.cat([predict(part) for part in _chunks(batch, out, b, n, int(chunk))])
+    if preds.ndim != 4 or preds.shape[0] != n * b:
+        raise ValueError(f"predict must return (B',C,h,w) with B' = {b} per copy, got {tuple(preds.shape)} "
+                         f"for {n} copies")
+    undone, valid = record.undo(preds[b:])
+    stack = torch.cat([preds[:b], undone]).unflatten(0, (n, b))  # (n,B,C,h,w)
+    seen = torch.cat([torch.ones_like(valid[:b]), valid]).unflatten(0, (n, b))  # (n,B,1,h,w)
+    return _merge(stack, seen, merge)
+
+
+def _merge(stack: torch.Tensor, seen: torch.Tensor, merge: str) -> TTAResult:
+    count = seen.sum(0)
+    if merge == "mean":
+        w = seen.to(stack.dtype)
+        mean = (stack * w).sum(0) / count
+        spread = (((stack - mean) ** 2 * w).sum(0) / count).sqrt()
+        return TTAResult(mean, count, spread)
+    masked = stack.masked_fill(~seen, float("nan"))
+    med = masked.nanmedian(0).values
+    mad = (masked - med).abs().nanmedian(0).values
+    return TTAResult(med, count, mad)

@@ -269,8 +269,9 @@ def apply_matrix(
     check_extra(batch, extra, b, (h, w))
     if not isinstance(matrix, torch.Tensor) or matrix.shape != (b, 3, 3):
         raise ValueError(f"matrix must be a (B,3,3) tensor with B = {b}, got {getattr(matrix, 'shape', matrix)!r}")
-    options = {"image_padding": image_padding, "scale_depth": scale_depth, "sparse_collisions": sparse_collisions}
-    record = Record((h, w), matrix, (), options)
-    if not bool(torch.isfinite(record.matrix).all()) or bool((torch.linalg.det(record.matrix[:, :2, :2]) == 0).any()):
+    m = matrix.detach().to("cpu", torch.float64)
+    if not bool(torch.isfinite(m).all()) or bool((torch.linalg.det(m) == 0).any()):
         raise ValueError("matrix must be finite and invertible")
+    options = {"image_padding": image_padding, "scale_depth": scale_depth, "sparse_collisions": sparse_collisions}
+    record = Record((h, w), m, (), options)
     return _move(batch, batch["image"], False, record, [], extra), record

@@ -332,3 +332,51 @@ def test_pipeline_of_a_single_transform_names_transforms() -> None:
 
 def test_wrap_with_a_bad_device_names_device() -> None:
     raises_naming("device", augundo.wrap, [], augundo.preset("standard"), device="gpu")
+
+
+# --------------------------------------------------------------------------- second pass: values shown, numpy scalars
+
+
+def test_error_shows_the_offending_value_at_full_precision() -> None:
+    e = raises_naming("image", PIPE, batch(image=torch.full((B, 3, H, W), 0.5).index_fill(3, torch.tensor([3]), 1.0000021)),
+                      generator=0)
+    assert "1.0000021" in str(e)
+    e = raises_naming("image", PIPE, batch(image=torch.full((B, 3, H, W), 0.5, dtype=torch.float64).index_fill(
+        3, torch.tensor([3]), -0.00012345678901)), generator=0)
+    assert "-0.00012345678901" in str(e)
+    e = raises_naming("sparse_depth", PIPE, batch(sparse_depth=torch.full((B, 1, H, W), -0.1)), generator=0)
+    assert "-0.1" in str(e)
+
+
+def test_images_a_hair_outside_the_unit_range_are_clamped() -> None:
+    x = torch.rand(B, 3, H, W, generator=torch.Generator().manual_seed(0))
+    x[0, 0, 0, 0], x[1, 2, 3, 4] = 1.0000007, -6e-7
+    before = x.clone()
+    out, _ = augundo.Pipeline([HorizontalFlip(p=1.0)])(batch(image=x), generator=0)
+    assert float(out["image"].max()) <= 1.0 and float(out["image"].min()) >= 0.0
+    assert torch.equal(x, before)  # clamped in a copy
+    assert torch.equal(out["image"], x.clamp(0, 1).flip(-1))
+
+
+def test_numpy_scalars_are_numbers() -> None:
+    t = Rotate((np.float32(-5.0), np.float64(5.0)), p=np.float32(0.5))
+    assert t.p == 0.5 and t.range == (-5.0, 5.0)
+    assert PatchRemoval(size=np.int64(5)).size == 5 and type(PatchRemoval(size=np.int64(5)).size) is int
+    assert Translate(np.float64(0.2), p=np.float16(1.0)).fraction == pytest.approx(0.2)
+    out1, rec1 = PIPE(batch(), generator=np.int64(3))
+    out2, rec2 = PIPE(batch(), generator=3)
+    assert rec1 == rec2
+    assert augundo.wrap([batch()], PIPE, generator=np.int32(7)) is not None
+    with pytest.raises(ValueError):
+        Rotate(p=np.bool_(True))
+    with pytest.raises(ValueError, match="size"):
+        PatchRemoval(size=np.float64(5.0))
+
+
+def test_clear_errors_for_common_slips() -> None:
+    raises_naming("preset name", augundo.preset, ["kitti-mono"], exc=TypeError)
+    _, record = PIPE(batch(), generator=0)
+    raises_naming("scale_depth", record.undo, torch.rand(B, 1, H, W), scale_depth="no", exc=TypeError)
+    raises_naming("loader", augundo.wrap, 5, PIPE, exc=TypeError)  # at the call, not at iteration
+    raises_naming("loader", augundo.wrap, {"image": torch.rand(B, 3, H, W)}, PIPE, exc=TypeError)
+    raises_naming("scale_depth", augundo.Pipeline, [], scale_depth="yes", exc=TypeError)

@@ -1,0 +1,288 @@
+"""The record as the whole truth: immutable, checked on load, undo at decoder sizes, the same
+geometry on other tensors (record.apply, extra keys), apply_matrix, and scale_depth's camera model."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import augundo
+from augundo import HorizontalFlip, Resize, Rotate, Translate, geometry
+
+
+def make_batch(b: int = 3, h: int = 48, w: int = 96, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    depth = 2 + 20 * torch.rand(b, 1, h, w, generator=g)
+    return {
+        "image": torch.rand(b, 3, h, w, generator=g),
+        "depth": depth,
+        "sparse_depth": torch.where(torch.rand(b, 1, h, w, generator=g) < 0.05, depth, 0.0),
+        "intrinsics": torch.tensor([[80.0, 0, 45.0], [0, 80.0, 21.0], [0, 0, 1]]).repeat(b, 1, 1),
+    }
+
+
+GEOMETRY = [HorizontalFlip(p=0.5), Translate(0.1, p=1.0), Rotate((-20.0, 20.0), p=1.0), Resize((0.7, 1.3), p=1.0)]
+
+
+# --------------------------------------------------------------------------- immutable
+
+
+def test_editing_a_param_in_place_changes_nothing() -> None:
+    pipe = augundo.Pipeline([Rotate((-20.0, 20.0), p=1.0)])
+    batch = make_batch()
+    out, record = pipe(batch, generator=0)
+    matrix = record.matrix
+    record.ops[0].params["angle"][0] = 5.0  # edits a copy
+    assert not torch.equal(record.ops[0].params["angle"][0], torch.tensor(5.0, dtype=torch.float64))
+    assert torch.equal(pipe.replay(batch, record)["image"], out["image"])
+    assert torch.equal(record.matrix, matrix)
+    record.matrix[0, 0, 2] = 100.0  # also a copy
+    assert torch.equal(record.matrix, matrix)
+    record.ops[0].settings["x"] = 1
+    assert record.ops[0].settings == {}
+    with pytest.raises(AttributeError):
+        record.ops[0].name = "Translate"
+    with pytest.raises(TypeError):
+        record.options["scale_depth"] = True
+
+
+def test_a_record_keeps_no_reference_to_the_params_it_was_built_from() -> None:
+    params = {"applied": torch.tensor([True]), "angle": torch.tensor([10.0], dtype=torch.float64)}
+    op = augundo.OpRecord("Rotate", "ROT", params)
+    params["angle"][0] = 30.0
+    assert float(op.params["angle"][0]) == 10.0
+
+
+# --------------------------------------------------------------------------- from_dict checks
+
+
+def _dict(pipe_ops=GEOMETRY) -> tuple[dict, augundo.Pipeline]:
+    pipe = augundo.Pipeline(list(pipe_ops))
+    _, record = pipe(make_batch(), generator=1)
+    return json.loads(json.dumps(record.to_dict())), pipe
+
+
+def test_from_dict_round_trips_and_checks_the_matrix() -> None:
+    d, pipe = _dict()
+    record = augundo.Record.from_dict(d)
+    assert torch.equal(record.matrix, augundo.Record.from_dict(d).matrix)
+    d["ops"][2]["params"]["angle"]["data"][0] += 1.0  # an edited angle: the matrix no longer matches
+    with pytest.raises(ValueError, match="Rotate|disagrees"):
+        augundo.Record.from_dict(d)
+
+
+def test_from_dict_names_the_op_whose_params_are_missing() -> None:
+    d, _ = _dict()
+    del d["ops"][1]["params"]["ty"]
+    with pytest.raises(ValueError, match=r"Translate.*\['ty'\]"):
+        augundo.Record.from_dict(d)
+    d, _ = _dict([augundo.PointRemoval(p=1.0)])
+    del d["ops"][0]["params"]["seed"]
+    with pytest.raises(ValueError, match="PointRemoval"):
+        augundo.Record.from_dict(d)
+    d, _ = _dict()
+    d["ops"][0]["name"] = "Shear"
+    with pytest.raises(ValueError, match="Shear"):
+        augundo.Record.from_dict(d)
+    d, _ = _dict()
+    d["ops"][3]["params"]["scale"]["data"] = [1.0]
+    d["ops"][3]["params"]["scale"]["shape"] = [1]
+    with pytest.raises(ValueError, match="Resize.*shape"):
+        augundo.Record.from_dict(d)
+
+
+@pytest.mark.parametrize("size", [[48.5, 96], [48, "96"], [48], [0, 96], [48, True]])
+def test_from_dict_rejects_a_bad_size(size) -> None:
+    d, _ = _dict()
+    d["size"] = size
+    with pytest.raises(ValueError, match="size"):
+        augundo.Record.from_dict(d)
+
+
+# --------------------------------------------------------------------------- undo at decoder sizes
+
+
+def _independent_undo(pred: np.ndarray, matrix: np.ndarray, big: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Undo one (h, w) map written from the convention alone: each axis by its own ratio, cv2.remap."""
+    h, w = pred.shape
+    big_h, big_w = big
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    x, y = (jj + 0.5) * big_w / w, (ii + 0.5) * big_h / h  # original continuous coordinates
+    xa = matrix[0, 0] * x + matrix[0, 1] * y + matrix[0, 2]
+    ya = matrix[1, 0] * x + matrix[1, 1] * y + matrix[1, 2]
+    map_x = (xa * w / big_w - 0.5).astype(np.float32)  # prediction pixel coordinates
+    map_y = (ya * h / big_h - 0.5).astype(np.float32)
+    out = cv2.remap(pred.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    valid = (xa >= 0) & (xa <= big_w) & (ya >= 0) & (ya <= big_h)
+    return out, valid
+
+
+@pytest.mark.parametrize("big,small", [((375, 1242), (187, 621)), ((375, 1242), (188, 621)), ((500, 741), (250, 370)),
+                                       ((375, 1242), (94, 311)), ((375, 1242), (47, 155))])
+def test_undo_at_rounded_decoder_sizes(big, small) -> None:
+    """375x1242 at 1/2 is 187 or 188 x 621; each axis is mapped by its own exact ratio."""
+    pipe = augundo.Pipeline([Rotate((-15.0, 15.0), p=1.0), Resize((0.8, 1.2), p=1.0), Translate(0.05, p=1.0)])
+    _, record = pipe({"image": torch.rand(2, 3, *big)}, generator=2)
+    pred = torch.rand(2, 1, *small, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    out, valid = record.undo(pred)
+    assert out.shape == pred.shape and valid.shape == (2, 1, *small)
+    for b in range(2):
+        ref, ref_valid = _independent_undo(pred[b, 0].numpy(), record.matrix[b].numpy(), big)
+        v = valid[b, 0].numpy()
+        assert (v != ref_valid).mean() < 0.002  # only rounding at the very edge
+        both = v & ref_valid
+        assert np.abs(out[b, 0].numpy()[both] - ref[both]).max() < 1e-4
+
+
+def test_undo_rejects_sizes_that_are_not_a_rounding() -> None:
+    _, record = augundo.Pipeline(GEOMETRY)({"image": torch.rand(2, 3, 375, 1242)}, generator=0)
+    for h, w in ((186, 621), (187, 619), (375, 1240), (100, 621), (187, 1242)):
+        with pytest.raises(ValueError, match="size of pred"):
+            record.undo(torch.rand(2, 1, h, w))
+
+
+# --------------------------------------------------------------------------- the same geometry on other tensors
+
+
+def test_record_apply_reproduces_the_pipeline_outputs() -> None:
+    batch = make_batch()
+    pipe = augundo.Pipeline(GEOMETRY)
+    out, record = pipe(batch, generator=3)
+    assert torch.equal(record.apply(batch["image"], "image"), out["image"])
+    assert torch.equal(record.apply(batch["depth"], "depth"), out["depth"])
+    assert torch.equal(record.apply(batch["sparse_depth"], "sparse"), out["sparse_depth"])
+    assert torch.equal(record.intrinsics(batch["intrinsics"]), out["intrinsics"])
+    # labels: nearest, zero fill, any dtype
+    label = (torch.arange(48 * 96).view(1, 1, 48, 96) % 7).repeat(3, 1, 1, 1)
+    moved = record.apply(label, "label")
+    assert moved.dtype == label.dtype and bool(torch.isin(moved, torch.arange(7)).all())
+    as_depth = record.apply(label.float() + 1, "depth")
+    assert torch.equal((as_depth - 1).clamp(min=0).long(), moved.masked_fill(as_depth == 0, 0))
+    # and at a decoder's size
+    half = record.apply(batch["depth"][..., ::2, ::2].contiguous(), "depth")
+    assert half.shape == (3, 1, 24, 48)
+    with pytest.raises(ValueError, match="kind"):
+        record.apply(batch["image"], "mask")
+
+
+def test_pipeline_extra_keys_follow_the_geometry() -> None:
+    batch = make_batch()
+    batch["valid_map"] = batch["depth"] > 10
+    batch["refs"] = torch.rand(3, 2, 3, 48, 96)  # neighbouring frames, (B,T,C,H,W)
+    batch["name"] = ["a", "b", "c"]
+    pipe = augundo.Pipeline([augundo.Brightness(p=1.0)] + GEOMETRY, extra={"valid_map": "label", "refs": "image"})
+    out, record = pipe(batch, generator=4)
+    assert out["valid_map"].dtype == torch.bool
+    assert torch.equal(out["valid_map"], record.apply(batch["valid_map"], "label"))
+    for t in range(2):  # geometry only: no brightness on the references
+        assert torch.equal(out["refs"][:, t], record.apply(batch["refs"][:, t], "image"))
+    assert out["name"] is batch["name"]
+    # without the option the keys pass through unwarped, as before
+    plain, _ = augundo.Pipeline(GEOMETRY)(batch, generator=4)
+    assert plain["valid_map"] is batch["valid_map"]
+    with pytest.raises(ValueError, match="missing_key"):
+        augundo.Pipeline(GEOMETRY, extra={"missing_key": "label"})(batch, generator=0)
+    with pytest.raises(ValueError, match="kind|extra"):
+        augundo.Pipeline(GEOMETRY, extra={"valid_map": "mask"})
+    with pytest.raises(ValueError, match="refs"):
+        augundo.Pipeline(GEOMETRY, extra={"refs": "image"})({**batch, "refs": torch.rand(3, 3, 20, 20)}, generator=0)
+
+
+def test_apply_matrix_is_the_pipeline_without_sampling() -> None:
+    batch = make_batch()
+    out, record = augundo.Pipeline(GEOMETRY)(batch, generator=5)
+    again, rec2 = augundo.apply_matrix(batch, record.matrix)
+    for key in ("image", "depth", "sparse_depth", "intrinsics"):
+        assert torch.equal(again[key], out[key]), key
+    pred = torch.rand(3, 1, 24, 48)
+    assert torch.equal(rec2.undo(pred)[0], record.undo(pred)[0])
+    rec3 = augundo.Record.from_dict(json.loads(json.dumps(rec2.to_dict())))
+    assert torch.equal(rec3.matrix, rec2.matrix) and rec3.ops == ()
+
+
+def test_apply_matrix_flips_are_exact_index_ops() -> None:
+    batch = make_batch()
+    m = geometry.hflip(torch.tensor([True, False, True]), 96) @ geometry.vflip(torch.tensor([True, True, False]), 48)
+    out, _ = augundo.apply_matrix(batch, m)
+    assert torch.equal(out["image"][0], batch["image"][0].flip(-1, -2))
+    assert torch.equal(out["image"][1], batch["image"][1].flip(-2))
+    assert torch.equal(out["sparse_depth"][2], batch["sparse_depth"][2].flip(-1))
+
+
+def test_apply_matrix_errors() -> None:
+    batch = make_batch()
+    with pytest.raises(ValueError, match="matrix"):
+        augundo.apply_matrix(batch, torch.eye(3).repeat(2, 1, 1))
+    with pytest.raises(ValueError, match="invertible"):
+        augundo.apply_matrix(batch, torch.zeros(3, 3, 3))
+    with pytest.raises(ValueError, match="image_padding"):
+        augundo.apply_matrix(batch, torch.eye(3).repeat(3, 1, 1), image_padding="edge")
+
+
+def test_geometry_builders_match_the_transforms() -> None:
+    size = (48, 96)
+    ang = torch.tensor([12.0, -7.0], dtype=torch.float64)
+    assert torch.allclose(geometry.rotation(ang, size),
+                          Rotate.matrix({"applied": torch.ones(2, dtype=torch.bool), "angle": ang}, size))
+    s = torch.tensor([0.8, 1.1], dtype=torch.float64)
+    assert torch.allclose(geometry.scaling(s, size), Resize.matrix({"applied": torch.ones(2, dtype=torch.bool), "scale": s},
+                                                                   size))
+    on = torch.tensor([True, False])
+    assert torch.equal(geometry.hflip(on, 96), HorizontalFlip.matrix({"applied": on}, size))
+    k = make_batch(2)["intrinsics"]
+    assert torch.equal(geometry.intrinsics_after(geometry.identity(2), k), k)
+
+
+# --------------------------------------------------------------------------- scale_depth: the camera-motion model
+
+
+@pytest.mark.parametrize("principal", [(47.5, 23.5), (30.0, 15.0)], ids=["centred", "off-centre"])
+def test_scale_depth_back_projects_to_the_moved_camera(principal) -> None:
+    """Back-project every augmented pixel with out["intrinsics"] and out["depth"]: it must be the
+    original 3D point (X, Y, Z / s), the zoom modelled as camera motion (Table 7), whatever the
+    flip, rotation and translation, for a centred and an off-centre principal point."""
+    h, w, b = 48, 96, 4
+    z0 = 12.0  # a fronto-parallel plane: nearest sampling of depth is exact, so only geometry is tested
+    k = torch.tensor([[80.0, 0.0, principal[0]], [0.0, 76.0, principal[1]], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    batch = {"image": torch.rand(b, 3, h, w, dtype=torch.float64), "depth": torch.full((b, 1, h, w), z0, dtype=torch.float64),
+             "intrinsics": k.repeat(b, 1, 1)}
+    pipe = augundo.Pipeline([HorizontalFlip(p=0.5), Rotate((-15.0, 15.0), p=1.0), Translate(0.05, p=1.0),
+                             Resize((0.7, 1.3), p=1.0)], scale_depth=True)
+    out, record = pipe(batch, generator=6)
+    s = record.zoom
+    assert bool(((s - 1).abs() > 0.02).any())
+    jj, ii = torch.meshgrid(torch.arange(w, dtype=torch.float64), torch.arange(h, dtype=torch.float64), indexing="xy")
+    pix_cv = torch.stack([jj, ii, torch.ones_like(jj)], -1).reshape(-1, 3)  # augmented pixels, OpenCV coordinates
+    for n in range(b):
+        d_aug = out["depth"][n, 0].reshape(-1)
+        seen = d_aug > 0
+        x_aug = d_aug[:, None] * (torch.linalg.inv(out["intrinsics"][n]) @ pix_cv.T).T
+        cont = pix_cv.clone()
+        cont[:, :2] += 0.5
+        src = (torch.linalg.inv(record.matrix[n]) @ cont.T).T  # where each augmented pixel came from
+        src[:, :2] -= 0.5
+        x_orig = z0 * (torch.linalg.inv(k) @ src.T).T
+        expected = x_orig * torch.tensor([1.0, 1.0, 1.0 / float(s[n])], dtype=torch.float64)
+        assert torch.allclose(x_aug[seen], expected[seen], atol=1e-9), f"sample {n}"
+        assert torch.allclose(d_aug[seen], torch.tensor(z0 / float(s[n]), dtype=torch.float64))
+    # the focal length is unchanged by a pure zoom; the old K' zoomed it
+    zoom_only = augundo.Pipeline([Resize((1.25, 1.25), p=1.0)], scale_depth=True)
+    out, record = zoom_only({**batch, "intrinsics": k.repeat(b, 1, 1)}, generator=0)
+    assert torch.allclose(out["intrinsics"][0, :2, :2], k[:2, :2])
+    assert not torch.allclose(geometry.intrinsics_after(record.matrix, k.repeat(b, 1, 1))[0, :2, :2], k[:2, :2])
+
+
+def test_scale_depth_undo_brings_depth_back() -> None:
+    batch = make_batch()
+    batch["depth"] = 5 + torch.linspace(0, 10, 48).view(1, 1, 48, 1).expand(3, 1, 48, 96).contiguous()  # smooth
+    pipe = augundo.Pipeline([Resize((1.2, 1.2), p=1.0)], scale_depth=True)
+    out, record = pipe(batch, generator=0)
+    assert torch.allclose(out["depth"][:, :, 24, 48], torch.tensor(batch["depth"][0, 0, 24, 48] / 1.2), atol=0.2)
+    undone, valid = record.undo(out["depth"])  # pretend the network predicted the augmented depth exactly
+    ratio = (undone / batch["depth"])[valid]
+    assert float((ratio - 1).abs().max()) < 0.03
+    plain, _ = record.undo(out["depth"], scale_depth=False)
+    assert float((plain / batch["depth"])[valid].median()) == pytest.approx(1 / 1.2, abs=0.01)

@@ -1,0 +1,82 @@
+"""Test-time augmentation: copies batched, undone, merged over the copies that saw each pixel."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+import augundo
+from augundo import HorizontalFlip, Resize, Rotate
+
+
+def make_batch(b: int = 2, h: int = 32, w: int = 64) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    return {"image": torch.rand(b, 3, h, w, generator=g), "intrinsics": torch.eye(3).repeat(b, 1, 1)}
+
+
+def equivariant(batch: dict) -> torch.Tensor:
+    """A 'model' that commutes with any geometry: it predicts its input's first channel."""
+    return batch["image"][:, :1]
+
+
+def test_tta_of_an_equivariant_model_is_the_model() -> None:
+    batch = make_batch()
+    pipe = augundo.Pipeline([HorizontalFlip(p=0.5), Resize((1.0, 1.2), p=0.5)])
+    res = augundo.tta(equivariant, batch, pipe, n=8, generator=0)
+    assert res.pred.shape == (2, 1, 32, 64) and res.count.dtype == torch.int64
+    assert int(res.count.min()) >= 1 and int(res.count.max()) == 8
+    inner = res.count == 8  # pixels seen by every copy: only bilinear smoothing differs
+    assert float((res.pred - batch["image"][:, :1]).abs()[inner].median()) < 0.05
+
+
+def test_tta_merges_over_valid_copies_only() -> None:
+    """A zoom-in copy does not see the border: there the count drops and only the others vote."""
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([Resize((1.5, 1.5), p=1.0)])
+    constant = lambda b: torch.full((b["image"].shape[0], 1, 32, 64), 3.0)  # noqa: E731
+    res = augundo.tta(constant, batch, pipe, n=3, generator=0)
+    assert int(res.count[0, 0, 0, 0]) == 1 and int(res.count[0, 0, 16, 32]) == 3
+    assert torch.allclose(res.pred, torch.tensor(3.0)) and torch.allclose(res.spread, torch.tensor(0.0))
+
+
+def test_tta_batches_copies_and_chunks_give_the_same_answer() -> None:
+    batch = make_batch(3)
+    calls = []
+
+    def model(b: dict) -> torch.Tensor:
+        calls.append(b["image"].shape[0])
+        return torch.nn.functional.avg_pool2d(b["image"][:, :1], 2)  # a half-resolution decoder
+
+    pipe = augundo.Pipeline([HorizontalFlip(p=0.5), Rotate((-10.0, 10.0), p=0.5)])
+    whole = augundo.tta(model, batch, pipe, n=8, generator=1)
+    assert calls == [24]  # one call for all 8 copies of 3 samples
+    calls.clear()
+    parts = augundo.tta(model, batch, pipe, n=8, generator=1, chunk=3)
+    assert calls == [9, 9, 6]
+    assert torch.allclose(whole.pred, parts.pred) and torch.equal(whole.count, parts.count)
+    assert whole.pred.shape == (3, 1, 16, 32)
+
+
+def test_tta_median_and_spread() -> None:
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([HorizontalFlip(p=1.0)])
+    outputs = iter([torch.cat([torch.full((1, 1, 32, 64), 1.0), torch.full((2, 1, 32, 64), 5.0)])])
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="median", generator=0)
+    assert torch.allclose(res.pred, torch.tensor(5.0)) and torch.allclose(res.spread, torch.tensor(0.0))
+    outputs = iter([torch.cat([torch.full((1, 1, 32, 64), 1.0), torch.full((2, 1, 32, 64), 5.0)])])
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="mean", generator=0)
+    assert torch.allclose(res.pred, torch.tensor(11 / 3)) and torch.allclose(res.spread, torch.tensor((32 / 9) ** 0.5))
+
+
+def test_tta_n1_is_the_plain_prediction_and_errors() -> None:
+    batch = make_batch()
+    pipe = augundo.Pipeline([HorizontalFlip(p=0.5)])
+    res = augundo.tta(equivariant, batch, pipe, n=1)
+    assert torch.equal(res.pred, batch["image"][:, :1]) and bool((res.count == 1).all())
+    with pytest.raises(ValueError, match="n must"):
+        augundo.tta(equivariant, batch, pipe, n=0)
+    with pytest.raises(ValueError, match="merge"):
+        augundo.tta(equivariant, batch, pipe, merge="max")
+    with pytest.raises(TypeError, match="pipe"):
+        augundo.tta(equivariant, batch, "kitti-mono")
+    with pytest.raises(ValueError, match="predict must return"):
+        augundo.tta(lambda b: b["image"][:1, :1], batch, pipe, n=2)

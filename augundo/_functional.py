@@ -312,30 +312,41 @@ def gray_weights(dtype: torch.dtype = torch.float64) -> torch.Tensor:
     return torch.tensor(GRAY_WEIGHTS, dtype=dtype)
 
 
+def _clamp_(image: torch.Tensor, factor: torch.Tensor, low: bool = True) -> torch.Tensor:
+    """Clamp to [0, 1] unless no value can leave it: a blend of values in [0, 1] with weight
+    ``factor <= 1`` stays in [0, 1] (and a product with ``f <= 1`` below 1), so skipping the
+    clamp then gives the same numbers for one pass less."""
+    if bool((factor <= 1.0).all()):
+        return image
+    return image.clamp_(0.0, 1.0) if low else image.clamp_(max=1.0)
+
+
 def brightness_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     """``clamp(f x, 0, 1)`` (adjust_brightness). ``factor`` (B,) >= 0; image in [0, 1], so only the
     upper bound can be crossed."""
-    return image.mul_(per_sample(factor, image)).clamp_(max=1.0)
+    return _clamp_(image.mul_(per_sample(factor, image)), factor, low=False)
 
 
 def contrast_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     """``clamp(c x + (1 - c) mean(gray(x)), 0, 1)`` (adjust_contrast): the mean luma of each image
-    as it is at this point of the chain. ``factor`` (B,) >= 0."""
+    as it is at this point of the chain. ``factor`` (B,) >= 0. One fused ``lerp`` pass."""
     mean = image.mean(dim=(2, 3)) @ gray_weights(image.dtype).to(image.device)  # (B,) = mean of gray
-    c = per_sample(factor, image)
-    return image.mul_(c).add_((1 - c) * mean[:, None, None, None]).clamp_(0.0, 1.0)
+    target = mean[:, None, None, None].expand_as(image)
+    return _clamp_(torch.lerp(target, image, per_sample(factor, image), out=image), factor)
 
 
 def saturation_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
-    """``clamp(s x + (1 - s) gray(x), 0, 1)`` (adjust_saturation), as one 3x3 per sample
-    ``s I + (1 - s) 1 w^T``. ``factor`` (B,) >= 0; 0 gives grey."""
-    w = gray_weights(torch.float64)
-    s = factor.to(torch.float64)[:, None, None]
-    m = s * torch.eye(3, dtype=torch.float64) + (1 - s) * torch.ones(3, 1, dtype=torch.float64) * w
-    b, c, h, wd = image.shape
-    flat = image.view(b, c, h * wd)
-    out = torch.bmm(m.to(image.dtype).to(image.device), flat)
-    return flat.copy_(out.clamp_(0.0, 1.0)).view(b, c, h, wd)
+    """``clamp(s x + (1 - s) gray(x), 0, 1)`` (adjust_saturation). ``factor`` (B,) >= 0; 0 gives grey."""
+    r, g, b = image.unbind(1)
+    gray = (r * GRAY_WEIGHTS[0]).add_(g, alpha=GRAY_WEIGHTS[1]).add_(b, alpha=GRAY_WEIGHTS[2])  # rgb_to_grayscale
+    target = gray.unsqueeze(1).expand_as(image)
+    return _clamp_(torch.lerp(target, image, per_sample(factor, image), out=image), factor)
+
+
+# Elements per plane in one block of the hue kernel (all samples of the block together): its ~45
+# elementwise passes then run on data that stays in the CPU caches, measured 2-3x faster than
+# whole-image passes on a 2-core machine, with few enough blocks that launch overhead stays small.
+HUE_BLOCK = 32768
 
 
 def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
@@ -345,25 +356,39 @@ def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     torchvision's piecewise formula with its tie order (red, then green, then blue); the shifted
     hue is turned back into RGB with the closed form of ``hsv_to_rgb``:
     ``out_c = min + (max - min) * clamp(|((h6 + 6 shift + n_c) mod 6) - 3| - 1, 0, 1)`` with
-    ``n = 0, 4, 2`` for R, G, B. Only arithmetic, no ``where``/``gather`` (slow on CPU).
-    Agrees with ``kornia.enhance.adjust_hue(x, 2*pi*shift)`` to about 1e-6.
+    ``n = 0, 4, 2`` for R, G, B. Only arithmetic, no ``where``/``gather`` (slow on CPU), in
+    cache-sized blocks (:data:`HUE_BLOCK`) on the CPU. Agrees with
+    ``kornia.enhance.adjust_hue(x, 2*pi*shift)`` to about 1e-6.
     """
+    b, c, h, w = image.shape
+    six_shift = per_sample(6 * shift, image)[:, 0]  # (B,1,1)
+    step = max(1024, HUE_BLOCK // b)  # pixels per block
+    if image.device.type != "cpu" or h * w <= step:
+        _hue_block(image, six_shift)
+        return image
+    flat = image.view(b, c, h * w, 1)
+    for start in range(0, h * w, step):
+        _hue_block(flat[:, :, start:start + step], six_shift)
+    return image
+
+
+def _hue_block(image: torch.Tensor, six_shift: torch.Tensor) -> None:
+    """:func:`hue_` on a (B,3,h,w) view, in place."""
     r, g, b = image.unbind(1)
     high, low = image.amax(1), image.amin(1)
     delta = high - low
-    is_r = torch.eq(r, high).to(image.dtype)
-    is_g = torch.eq(g, high).to(image.dtype).sub_(is_r).clamp_(min=0.0)  # green is max, red is not
-    h = (g - b).mul_(is_r)
-    h.addcmul_((b - r).add_(delta, alpha=2.0), is_g)
+    is_r = torch.eq(r, high, out=torch.empty_like(high))  # 1.0 / 0.0, written as floats directly
+    is_g = torch.eq(g, high, out=torch.empty_like(high)).sub_(is_r).clamp_(min=0.0)  # green is max, red is not
+    hue = (g - b).mul_(is_r)
+    hue.addcmul_((b - r).add_(delta, alpha=2.0), is_g)
     is_b = is_r.add_(is_g).neg_().add_(1.0)
-    h.addcmul_((r - g).add_(delta, alpha=4.0), is_b)
-    h.div_(delta.clamp(min=torch.finfo(image.dtype).tiny))  # grey pixels: 0 / tiny = 0
-    h.add_(per_sample(6 * shift, image)[:, 0])
-    for c, n in enumerate((0.0, 4.0, 2.0)):
-        k = h + n
+    hue.addcmul_((r - g).add_(delta, alpha=4.0), is_b)
+    hue.div_(delta.clamp(min=torch.finfo(image.dtype).tiny))  # grey pixels: 0 / tiny = 0
+    hue.add_(six_shift)
+    for ch, n in enumerate((0.0, 4.0, 2.0)):
+        k = hue + n
         k.sub_(k.mul(1.0 / 6.0).floor_(), alpha=6.0).sub_(3.0).abs_().sub_(1.0).clamp_(0.0, 1.0)
-        torch.addcmul(low, delta, k, out=image[:, c])
-    return image
+        torch.addcmul(low, delta, k, out=image[:, ch])
 
 
 # --------------------------------------------------------------------------- occlusion
@@ -479,11 +504,22 @@ def scatter_points(
     px, py = xd.long(), yd.long()  # coords >= 0 where inside: trunc == floor
     dest = torch.where(inside, points.b * (h * w) + py * w + px, dump)
     z = points.z if value_scale is None else points.z / value_scale.to(points.z.dtype).to(dev)[points.b]
+    # One z-buffer pass decides every pixel: the key (float32 bits of z, point index) is ordered
+    # like z (positive floats order like their bit patterns), ties broken by raster order, so
+    # exactly one point wins each pixel and the winners are known without a second pass.
+    # (Stored inverted, so that the buffer starts at zero and "amin" becomes "amax".)
+    order = z.to(torch.float32).view(torch.int32).to(torch.int64) << 32
+    key = torch.iinfo(torch.int64).max - (order | torch.arange(z.numel(), device=dev))
+    best = torch.zeros(dump + 1, dtype=torch.int64, device=dev)
+    best.scatter_reduce_(0, dest, key, reduce="amax", include_self=True)
+    won = inside & (best[dest] == key)
     out = torch.zeros(dump + 1, dtype=points.z.dtype, device=dev)
-    out.scatter_reduce_(0, dest, z, reduce="amin", include_self=False)
+    out.scatter_(0, torch.where(won, dest, dump), z)  # winners are unique per pixel; the rest to the dump
     out[dump] = 0
-    if collisions == "neighbour" and int(torch.count_nonzero(out)) < int(inside.sum()):
-        _place_displaced(out, dest, z, inside, xd, yd, px, py, points.b, (h, w))
+    if collisions == "neighbour":
+        lost = (inside & ~won).nonzero().squeeze(1)
+        if lost.numel():
+            _place_displaced(out, lost, z, xd, yd, px, py, points.b, (h, w))
     return out[:dump].view(b, c, h, w)
 
 
@@ -503,15 +539,11 @@ def _first_per_key(keys: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     return win
 
 
-def _place_displaced(out, dest, z, inside, xd, yd, px, py, sample, size) -> None:
-    """Give each point that lost its pixel the nearest free pixel of its 3x3 neighbourhood (in place)."""
+def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
+    """Give each point that lost its pixel (``lost``: indices) the nearest free pixel of its 3x3
+    neighbourhood, in place in ``out``; contention for a free pixel goes to the nearest depth."""
     h, w = size
     dump = out.numel() - 1
-    hit = inside & (out[dest] == z)  # holds the minimum of its pixel
-    if int(hit.sum()) > int(torch.count_nonzero(out)):  # equal depths on one pixel: one owner each
-        idx = hit.nonzero().squeeze(1)
-        hit[idx[~_first_per_key(dest[idx], z[idx])]] = False
-    lost = (inside & ~hit).nonzero().squeeze(1)
     d = torch.tensor(_NEIGHBOURS, device=out.device)  # (8,2)
     cx, cy = px[lost, None] + d[:, 0], py[lost, None] + d[:, 1]  # (M,8) candidate pixels
     ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)

@@ -131,13 +131,11 @@ class ImageTransform(Transform):
 class ColourTransform(ImageTransform):
     """A colour op as torchvision defines it, applied in sequence and clamped to [0, 1].
 
-    Samples that are not applied carry the identity value, which each op maps to the input
-    exactly (``f = 1`` multiplies by one, ``s = 1`` is the identity matrix), so the cheap ops run
-    on the whole batch; ops whose identity is not exact in floating point run on the applied
-    samples only (``subset``).
+    Only the applied samples are touched: on the CPU each run of consecutive applied samples is
+    a view of the batch, worked on in place (no gather, no scatter); on other devices the
+    applied samples are gathered once and written back. When every sample is applied the op
+    runs on the whole batch at once.
     """
-
-    subset: ClassVar[bool] = False
 
     def kernel(self, image: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
         """In place on ``image`` (B,3,H,W), one value (B,) per sample; returns ``image``."""
@@ -146,14 +144,29 @@ class ColourTransform(ImageTransform):
     def apply(self, image, params, inplace=False):
         out = image if inplace and image.is_contiguous() else image.clone(memory_format=torch.contiguous_format)
         applied, value = params["applied"], params[self.param]
-        if not self.subset or bool(applied.all()):
+        if bool(applied.all()):
             return self.kernel(out, value)
-        if not bool(applied.any()):
-            return out
         idx = applied.nonzero().squeeze(1)
+        if idx.numel() == 0:
+            return out
+        if out.device.type == "cpu":
+            for start, stop in _runs(idx.tolist()):
+                self.kernel(out[start:stop], value[start:stop])
+            return out
         ix = idx.to(out.device)
         out.index_copy_(0, ix, self.kernel(out.index_select(0, ix), value[idx]))
         return out
+
+
+def _runs(indices: list[int]) -> list[tuple[int, int]]:
+    """Sorted indices as half-open runs of consecutive values: [0, 2, 3, 5] -> [(0,1), (2,4), (5,6)]."""
+    runs: list[tuple[int, int]] = []
+    for i in indices:
+        if runs and runs[-1][1] == i:
+            runs[-1] = (runs[-1][0], i + 1)
+        else:
+            runs.append((i, i + 1))
+    return runs
 
 
 class Brightness(ColourTransform):
@@ -200,7 +213,7 @@ class Hue(ColourTransform):
     torchvision's adjust_hue (and ``kornia.enhance.adjust_hue`` with ``2*pi*shift``): value and
     saturation are kept, a pure red shifted by 0.1 becomes (1.0, 0.6, 0.0)."""
 
-    code, param, identity, subset = "HUE", "shift", 0.0, True
+    code, param, identity = "HUE", "shift", 0.0
 
     def __init__(self, shift: tuple[float, float] = (-0.1, 0.1), p: float = 0.5) -> None:
         super().__init__(_check_range("shift", shift, -0.5, 0.5), p)

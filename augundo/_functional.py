@@ -259,9 +259,10 @@ def warp_with_valid(
                 ix = torch.as_tensor(idx, device=dev)
                 out.index_copy_(0, ix, _flip(x[ix], key))
         return out, torch.ones(b, 1, h, w, dtype=torch.bool, device=dev) if need_valid else None
-    # General samples need grid_sample. When they are the majority, warp the whole batch and
-    # overwrite the few exact samples (cheaper than gathering and scattering the many).
-    whole = 2 * len(general) >= b
+    # General samples need grid_sample. A bilinear warp of one sample costs several times a copy
+    # of it, so only the general samples are gathered and warped, unless nearly all are general:
+    # then the whole batch is warped and the few exact samples are overwritten.
+    whole = 8 * len(general) >= 7 * b
     sub_idx = list(range(b)) if whole else general
     ix = torch.as_tensor(sub_idx, device=dev)
     sub = x if len(sub_idx) == b else x[ix]
@@ -454,9 +455,10 @@ class Points:
     @staticmethod
     def from_map(sparse: torch.Tensor) -> "Points":
         _, _, h, w = sparse.shape
-        values = sparse.reshape(-1)
-        idx = values.nonzero().squeeze(1)
-        return Points(idx, idx // (h * w), (idx // w) % h, idx % w, values[idx])
+        bij = sparse[:, 0].nonzero()  # (N,3) sample, row, column: no integer division needed
+        b, i, j = bij.unbind(1)
+        flat = (b * h + i) * w + j
+        return Points(flat, b, i, j, sparse.reshape(-1).index_select(0, flat))
 
 
 def scatter_points(
@@ -491,7 +493,7 @@ def scatter_points(
     b, c, h, w = shape
     dev = points.z.device
     # float32 is exact for flips (x + 0.5 and W - x are representable) and ample otherwise
-    coef = matrix[:, :2, :].reshape(b, 6).to(torch.float32).to(dev)[points.b]  # (N,6)
+    coef = matrix[:, :2, :].reshape(b, 6).to(torch.float32).to(dev).index_select(0, points.b)  # (N,6)
     x = points.j.to(torch.float32).add_(0.5)
     y = points.i.to(torch.float32).add_(0.5)
     xd = torch.addcmul(coef[:, 2], coef[:, 0], x).addcmul_(coef[:, 1], y)
@@ -503,7 +505,7 @@ def scatter_points(
     dump = b * c * h * w
     px, py = xd.long(), yd.long()  # coords >= 0 where inside: trunc == floor
     dest = torch.where(inside, points.b * (h * w) + py * w + px, dump)
-    z = points.z if value_scale is None else points.z / value_scale.to(points.z.dtype).to(dev)[points.b]
+    z = points.z if value_scale is None else points.z / value_scale.to(points.z.dtype).to(dev).index_select(0, points.b)
     # One z-buffer pass decides every pixel: the key (float32 bits of z, point index) is ordered
     # like z (positive floats order like their bit patterns), ties broken by raster order, so
     # exactly one point wins each pixel and the winners are known without a second pass.
@@ -512,7 +514,7 @@ def scatter_points(
     key = torch.iinfo(torch.int64).max - (order | torch.arange(z.numel(), device=dev))
     best = torch.zeros(dump + 1, dtype=torch.int64, device=dev)
     best.scatter_reduce_(0, dest, key, reduce="amax", include_self=True)
-    won = inside & (best[dest] == key)
+    won = inside & (best.index_select(0, dest) == key)
     out = torch.zeros(dump + 1, dtype=points.z.dtype, device=dev)
     out.scatter_(0, torch.where(won, dest, dump), z)  # winners are unique per pixel; the rest to the dump
     out[dump] = 0

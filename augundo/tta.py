@@ -2,8 +2,11 @@
 
 ``tta`` runs a model on ``n`` copies of a batch (the original one and ``n - 1`` augmented by a
 pipeline), undoes each prediction into the original frame, and merges the copies per pixel over
-those in which that pixel was seen. Copies are batched: ``chunk`` of them go through the model in
-one call (all by default), so n copies cost one forward pass of n*B samples.
+those in which that pixel was seen. The augmentation and the undo of all copies are one batched
+call each; the model sees ``chunk`` copies per call. By default that is all ``n`` copies on a GPU
+(one forward pass of n*B samples) and one copy per call on the CPU, where a convolutional
+network is measured slower on one large batch than on several small ones (cache effects; see
+BENCHMARKS.md).
 """
 from __future__ import annotations
 
@@ -71,8 +74,9 @@ def tta(
         n: copies, >= 1 (1 is the plain prediction).
         merge: ``"mean"`` or ``"median"`` per pixel over the copies that saw it.
         generator: CPU generator or seed for the augmentation.
-        chunk: copies per ``predict`` call (default: all ``n`` in one call); lower it when
-            ``n * B`` samples do not fit in memory.
+        chunk: copies per ``predict`` call. Default: all ``n`` in one call when the image is
+            on a GPU, one copy per call on the CPU. Lower it when ``n * B`` samples do not fit
+            in memory.
 
     Returns:
         :class:`TTAResult` ``(pred, count, spread)``.
@@ -94,10 +98,11 @@ def tta(
     if merge not in _MERGES:
         raise ValueError(f"merge must be one of {_MERGES}, got {merge!r}")
     n = int(n)
-    chunk = n if chunk is None else chunk
+    batch, (b, _, _) = check_batch(batch)
+    if chunk is None:
+        chunk = 1 if batch["image"].device.type == "cpu" else n
     if not is_integer(chunk) or chunk < 1:
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
-    batch, (b, _, _) = check_batch(batch)
     if n == 1:
         pred = predict(dict(batch))
         ones = torch.ones(b, 1, *pred.shape[-2:], dtype=torch.int64, device=pred.device)

@@ -15,6 +15,16 @@ What is timed, per iteration (medians over repeats, after warm-up):
   sparse depth (nearest) with the forward matrix, and one over the prediction with the inverse
   matrix, using the very matrices augundo draws with the same seed: the least any
   single-warp augment + undo of these tensors must cost (no colour, occlusion, K or mask).
+
+Two more tables:
+
+* scan-line collisions: a scan-line lidar map (a point in every column of every third row,
+  128x416, B=8) rotated by 20 degrees with ``augundo.apply_matrix``: the default rule
+  (displaced points take a free neighbour) against ``sparse_collisions="drop"`` and against
+  ``grid_sample`` nearest, with the fraction of in-view points each keeps.
+* tta: ``augundo.tta(model, batch, pipe, n=8)`` (copies augmented and undone in one batched
+  call each) against 8 separate calls (augment, predict, undo, per copy) merged the same way,
+  on a small convolutional model, with the model's own time for reference.
 """
 from __future__ import annotations
 
@@ -115,6 +125,87 @@ def bench_floor(batch, pred, draws: int):
     return run
 
 
+def scan_lines(b: int, h: int, w: int, device: str) -> torch.Tensor:
+    sp = torch.zeros(b, 1, h, w)
+    n = (h + 2) // 3 * w  # distinct depths per sample, so kept points can be counted by value
+    sp[:, :, ::3, :] = (5 + 50 * torch.stack([torch.randperm(n, generator=torch.Generator().manual_seed(i))
+                                              for i in range(b)]) / n).view(b, 1, (h + 2) // 3, w)
+    return sp.to(device)
+
+
+def kept_fraction(sp: torch.Tensor, out: torch.Tensor, matrix: torch.Tensor) -> float:
+    """Distinct depths in ``out`` over the points whose exact destination is in view (the map's
+    depths are distinct, so a duplicated point counts once)."""
+    b, _, h, w = sp.shape
+    total = kept = 0
+    for i in range(b):
+        ii, jj = torch.nonzero(sp[i, 0].cpu(), as_tuple=True)
+        d = torch.stack([jj + 0.5, ii + 0.5, torch.ones_like(jj)], 1).double() @ matrix[i].T
+        total += int(((d[:, 0] >= 0) & (d[:, 0] < w) & (d[:, 1] >= 0) & (d[:, 1] < h)).sum())
+        o = out[i].cpu()
+        kept += torch.unique(o[o > 0]).numel()
+    return kept / total
+
+
+def bench_collisions(device: str, repeats: int) -> None:
+    b, h, w = 8, 128, 416
+    sp = scan_lines(b, h, w, device)
+    image = torch.rand(b, 3, h, w).to(device)
+    m = augundo.geometry.rotation(torch.full((b,), 20.0), (h, w))
+    theta = torch.linalg.inv(augundo.geometry.to_normalised(m, (h, w)))[:, :2].float().to(device)
+    grid = F.affine_grid(theta, (b, 1, h, w), align_corners=False)
+    fns = {
+        "neighbour": lambda: augundo.apply_matrix({"image": image, "sparse_depth": sp}, m)[0]["sparse_depth"],
+        "drop": lambda: augundo.apply_matrix({"image": image, "sparse_depth": sp}, m,
+                                             sparse_collisions="drop")[0]["sparse_depth"],
+        "image only": lambda: augundo.apply_matrix({"image": image}, m)[0]["image"],
+        "grid_sample nearest": lambda: F.grid_sample(sp, grid, mode="nearest", align_corners=False),
+    }
+    r = timed(fns, repeats, device)
+    print(f"\nscan-line map {b}x1x{h}x{w}, rotation 20 deg ({device}); the first three include the image warp")
+    print(f"{'':<21}{'ms':>8}{'kept':>8}")
+    for name, fn in fns.items():
+        kept = "" if name == "image only" else f"{kept_fraction(sp, fn(), m):.4f}"
+        print(f"{name:<21}{r[name]:>8.1f}{kept:>8}")
+
+
+def bench_tta(device: str, repeats: int, n: int = 8) -> None:
+    b, h, w = 2, 192, 640
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(
+        torch.nn.Conv2d(3, 16, 3, stride=2, padding=1), torch.nn.ReLU(),
+        torch.nn.Conv2d(16, 32, 3, stride=2, padding=1), torch.nn.ReLU(),
+        torch.nn.Conv2d(32, 1, 3, padding=1), torch.nn.Softplus()).to(device).eval()
+    batch = {"image": torch.rand(b, 3, h, w).to(device)}
+    pipe = augundo.Pipeline([augundo.HorizontalFlip(p=0.5), augundo.Resize((1.0, 1.15), p=0.5)])
+
+    def predict(x):
+        return model(x["image"])
+
+    def separate():
+        preds, seen = [predict(batch)], [None]
+        for _ in range(n - 1):
+            out, record = pipe(batch, generator=gen)
+            p, v = record.undo(predict(out))
+            preds.append(p)
+            seen.append(v)
+        seen[0] = torch.ones_like(seen[1])
+        stack, mask = torch.stack(preds), torch.stack(seen).to(preds[0].dtype)
+        return (stack * mask).sum(0) / mask.sum(0)
+
+    gen = torch.Generator().manual_seed(0)
+    with torch.inference_mode():
+        r = timed({"tta n=8 (default)": lambda: augundo.tta(predict, batch, pipe, n=n, generator=gen),
+                   "tta n=8, chunk=8": lambda: augundo.tta(predict, batch, pipe, n=n, generator=gen, chunk=n),
+                   "8 separate calls": separate,
+                   "model alone, 8 calls": lambda: [predict(batch) for _ in range(n)]}, repeats, device)
+    print(f"\ntta, B={b}, 3x{h}x{w}, a 3-layer conv model ({device}); default chunk: "
+          f"{'1 copy' if device == 'cpu' else 'all copies'} per model call")
+    for name, ms in r.items():
+        print(f"{name:<21}{ms:>8.1f} ms")
+    print(f"{'separate / default':<21}{r['8 separate calls'] / r['tta n=8 (default)']:>8.2f}")
+
+
 def run_device(device: str, args) -> dict[str, float]:
     h, w = args.size
     batch = make_inputs(args.batch, h, w, device)
@@ -142,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         r = run_device(device, args)
         print(f"{device:<7}{r['floor']:>10.1f}{r['augundo']:>12.1f}{r['kornia']:>11.1f}"
               f"{r['kornia'] / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}")
+    for device in devices:
+        bench_collisions(device, args.repeats)
+        bench_tta(device, max(5, args.repeats // 3))
     return 0
 
 

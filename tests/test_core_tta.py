@@ -47,8 +47,11 @@ def test_tta_batches_copies_and_chunks_give_the_same_answer() -> None:
         return torch.nn.functional.avg_pool2d(b["image"][:, :1], 2)  # a half-resolution decoder
 
     pipe = augundo.Pipeline([HorizontalFlip(p=0.5), Rotate((-10.0, 10.0), p=0.5)])
-    whole = augundo.tta(model, batch, pipe, n=8, generator=1)
+    whole = augundo.tta(model, batch, pipe, n=8, generator=1, chunk=8)
     assert calls == [24]  # one call for all 8 copies of 3 samples
+    calls.clear()
+    augundo.tta(model, batch, pipe, n=8, generator=1)
+    assert calls == [3] * 8  # on the CPU the default is one copy per call
     calls.clear()
     parts = augundo.tta(model, batch, pipe, n=8, generator=1, chunk=3)
     assert calls == [9, 9, 6]
@@ -60,10 +63,10 @@ def test_tta_median_and_spread() -> None:
     batch = make_batch(1)
     pipe = augundo.Pipeline([HorizontalFlip(p=1.0)])
     outputs = iter([torch.cat([torch.full((1, 1, 32, 64), 1.0), torch.full((2, 1, 32, 64), 5.0)])])
-    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="median", generator=0)
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="median", generator=0, chunk=3)
     assert torch.allclose(res.pred, torch.tensor(5.0)) and torch.allclose(res.spread, torch.tensor(0.0))
     outputs = iter([torch.cat([torch.full((1, 1, 32, 64), 1.0), torch.full((2, 1, 32, 64), 5.0)])])
-    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="mean", generator=0)
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=3, merge="mean", generator=0, chunk=3)
     assert torch.allclose(res.pred, torch.tensor(11 / 3)) and torch.allclose(res.spread, torch.tensor((32 / 9) ** 0.5))
 
 

@@ -223,6 +223,9 @@ def _flip(x: torch.Tensor, key: str) -> torch.Tensor:
     return x
 
 
+WHOLE_FRACTION = 0.5
+
+
 def warp_with_valid(
     x: torch.Tensor,
     theta: torch.Tensor,
@@ -259,10 +262,10 @@ def warp_with_valid(
                 ix = torch.as_tensor(idx, device=dev)
                 out.index_copy_(0, ix, _flip(x[ix], key))
         return out, torch.ones(b, 1, h, w, dtype=torch.bool, device=dev) if need_valid else None
-    # General samples need grid_sample. A bilinear warp of one sample costs several times a copy
-    # of it, so only the general samples are gathered and warped, unless nearly all are general:
-    # then the whole batch is warped and the few exact samples are overwritten.
-    whole = 8 * len(general) >= 7 * b
+    # General samples need grid_sample. When at least WHOLE_FRACTION of the batch is general, the
+    # whole batch is warped and the few exact samples overwritten; otherwise only the general
+    # samples are gathered and warped.
+    whole = len(general) >= WHOLE_FRACTION * b
     sub_idx = list(range(b)) if whole else general
     ix = torch.as_tensor(sub_idx, device=dev)
     sub = x if len(sub_idx) == b else x[ix]

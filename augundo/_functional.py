@@ -223,7 +223,7 @@ def _flip(x: torch.Tensor, key: str) -> torch.Tensor:
     return x
 
 
-WHOLE_FRACTION = 0.5
+WHOLE_FRACTION = 0.75  # measured: warping an exact sample costs about three gathers + scatters of one
 
 
 def warp_with_valid(
@@ -259,33 +259,59 @@ def warp_with_valid(
         else:
             out = x.new_empty(x.shape)
             for key, idx in exact:
-                ix = torch.as_tensor(idx, device=dev)
-                out.index_copy_(0, ix, _flip(x[ix], key))
+                _put(out, idx, _flip(_take(x, idx), key))
         return out, torch.ones(b, 1, h, w, dtype=torch.bool, device=dev) if need_valid else None
     # General samples need grid_sample. When at least WHOLE_FRACTION of the batch is general, the
     # whole batch is warped and the few exact samples overwritten; otherwise only the general
     # samples are gathered and warped.
     whole = len(general) >= WHOLE_FRACTION * b
-    sub_idx = list(range(b)) if whole else general
-    ix = torch.as_tensor(sub_idx, device=dev)
-    sub = x if len(sub_idx) == b else x[ix]
-    th = theta if len(sub_idx) == b else theta[sub_idx]
+    sub = x if whole else _take(x, general)
+    th = theta if whole else theta[general]
     grid = affine_grid(th, (h, w), x.dtype, dev)
     inside = inside_mask(th, (h, w), dev) if need_valid else None
     warped = F.grid_sample(sub, grid, mode=mode, padding_mode=padding_mode, align_corners=False)
     if whole:
         out, valid = warped, inside
     else:
-        out = x.new_empty(x.shape).index_copy_(0, ix, warped)
+        out = _put(x.new_empty(x.shape), general, warped)
         valid = None
         if need_valid:
-            valid = torch.ones(b, 1, h, w, dtype=torch.bool, device=dev).index_copy_(0, ix, inside)
+            valid = _put(torch.ones(b, 1, h, w, dtype=torch.bool, device=dev), general, inside)
     for key, idx in exact:  # in place on fresh tensors; grid_sample's backward does not need its output
-        ex = torch.as_tensor(idx, device=dev)
-        out.index_copy_(0, ex, _flip(x[ex], key))
+        _put(out, idx, _flip(_take(x, idx), key))
         if valid is not None:
-            valid[ex] = True
+            for start, stop in runs(idx):
+                valid[start:stop] = True
     return out, valid
+
+
+def runs(indices: list[int]) -> list[tuple[int, int]]:
+    """Sorted indices as half-open runs of consecutive values: [0, 2, 3, 5] -> [(0,1), (2,4), (5,6)]."""
+    out: list[tuple[int, int]] = []
+    for i in indices:
+        if out and out[-1][1] == i:
+            out[-1] = (out[-1][0], i + 1)
+        else:
+            out.append((i, i + 1))
+    return out
+
+
+def _take(x: torch.Tensor, idx: list[int]) -> torch.Tensor:
+    """``x[idx]`` along the batch: a view when ``idx`` is one run, else one ``index_select``."""
+    r = runs(idx)
+    if len(r) == 1:
+        return x[r[0][0]:r[0][1]]
+    return x.index_select(0, torch.as_tensor(idx, device=x.device))
+
+
+def _put(out: torch.Tensor, idx: list[int], src: torch.Tensor) -> torch.Tensor:
+    """``out[idx] = src`` along the batch, one slice copy per run (memcpy speed; index_copy_ on the
+    CPU is several times slower)."""
+    k = 0
+    for start, stop in runs(idx):
+        out[start:stop].copy_(src[k:k + stop - start])
+        k += stop - start
+    return out
 
 
 def warp(

@@ -150,23 +150,12 @@ class ColourTransform(ImageTransform):
         if idx.numel() == 0:
             return out
         if out.device.type == "cpu":
-            for start, stop in _runs(idx.tolist()):
+            for start, stop in Fn.runs(idx.tolist()):
                 self.kernel(out[start:stop], value[start:stop])
             return out
         ix = idx.to(out.device)
         out.index_copy_(0, ix, self.kernel(out.index_select(0, ix), value[idx]))
         return out
-
-
-def _runs(indices: list[int]) -> list[tuple[int, int]]:
-    """Sorted indices as half-open runs of consecutive values: [0, 2, 3, 5] -> [(0,1), (2,4), (5,6)]."""
-    runs: list[tuple[int, int]] = []
-    for i in indices:
-        if runs and runs[-1][1] == i:
-            runs[-1] = (runs[-1][0], i + 1)
-        else:
-            runs.append((i, i + 1))
-    return runs
 
 
 class Brightness(ColourTransform):

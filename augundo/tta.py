@@ -44,12 +44,16 @@ def _repeat(batch: Mapping, b: int, n: int) -> dict:
 
 
 def _chunks(batch: Mapping, out: Mapping, b: int, n: int, chunk: int):
-    """The model inputs of copies [i, i + chunk): copy 0 is ``batch``, the others come from ``out``."""
+    """The model inputs of copies [i, i + chunk): copy 0 is ``batch``, the others come from ``out``
+    (views of it; only a chunk that holds copy 0 and others is concatenated)."""
     keys = [k for k, v in out.items() if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b * (n - 1)]
-    full = {k: torch.cat([batch[k], out[k]]) if k in keys else out[k] for k in out}
     for i in range(0, n, chunk):
         j = min(n, i + chunk)
-        yield {k: (v[i * b:j * b] if k in keys else v) for k, v in full.items()}
+        part = dict(out)
+        for k in keys:
+            rest = out[k][max(i - 1, 0) * b:(j - 1) * b]
+            part[k] = (torch.cat([batch[k], rest]) if rest.shape[0] else batch[k]) if i == 0 else rest
+        yield part
 
 
 def tta(

@@ -41,7 +41,7 @@ from .transforms import (
 )
 from .tta import TTAResult, tta
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "CODES", "PRESETS", "Brightness", "ColourTransform", "Contrast", "Gamma", "GaussianNoise",

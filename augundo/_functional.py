@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-# ITU-R 601 luma weights, as torchvision's rgb_to_grayscale.
-GRAY_WEIGHTS = (0.299, 0.587, 0.114)
+# The luma weights of torchvision's rgb_to_grayscale (0.2989, not ITU-R 601's 0.299: torchvision's
+# adjust_contrast and adjust_saturation, which the released AugUndo code calls, use these).
+GRAY_WEIGHTS = (0.2989, 0.587, 0.114)
 
 
 # --------------------------------------------------------------------------- matrices
@@ -502,7 +503,8 @@ def scatter_points(
 
     Each point goes to the pixel containing ``A (j + 0.5, i + 0.5)``; points leaving the view
     (or not kept) are dropped. When several land on one pixel the nearest (smallest depth) keeps
-    it (``scatter_reduce(..., "amin")``; equal depths: the first in raster order). With
+    it (one ``scatter_reduce`` over keys ordered by depth; equal depths, and float64 depths
+    closer than float32 resolution, go by raster order). With
     ``collisions="neighbour"`` each displaced point then takes the free pixel of the 3x3
     neighbourhood of its pixel whose centre is nearest to its exact destination (contention for
     a free pixel again goes to the nearest depth); a point with no free neighbour is dropped.

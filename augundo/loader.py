@@ -24,7 +24,10 @@ def _to_dict(batch: object, keys: Sequence[str] | None) -> dict:
 def _move(batch: dict, device: torch.device | None) -> dict:
     if device is None:
         return batch
-    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+    # non_blocking only towards an accelerator: a copy to the host must be complete before the
+    # pipeline checks the values on the CPU
+    fast = device.type != "cpu"
+    return {k: v.to(device, non_blocking=fast) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
 class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API

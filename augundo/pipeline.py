@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from ._checks import check_batch, check_extra
-from .record import COLLISIONS, KINDS, OpRecord, Record
+from .record import COLLISIONS, KINDS, PADDINGS, OpRecord, Record
 from .transforms import (
     GeometricTransform,
     ImageTransform,
@@ -27,7 +27,7 @@ from .transforms import (
     is_integer,
 )
 
-_PADDINGS = ("zeros", "border", "reflection")
+_PADDINGS = PADDINGS
 
 
 def make_generator(generator: torch.Generator | int | None) -> torch.Generator:

@@ -8,6 +8,7 @@ for bit. A record cannot be edited: its parameters and matrix are handed out as 
 """
 from __future__ import annotations
 
+import math
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -45,6 +46,9 @@ class OpRecord:
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"OpRecord is immutable (tried to set {name!r})")
 
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError(f"OpRecord is immutable (tried to delete {name!r})")
+
     @property
     def params(self) -> dict[str, torch.Tensor]:
         """A copy of the drawn parameters (per-sample CPU tensors)."""
@@ -79,6 +83,22 @@ def _tensor_from_json(d: dict[str, Any]) -> torch.Tensor:
     return torch.tensor(d["data"], dtype=dtype).reshape(d["shape"])
 
 
+PADDINGS = ("zeros", "border", "reflection")
+
+
+def _check_options(options: Mapping[str, Any]) -> None:
+    unknown = set(options) - set(DEFAULT_OPTIONS)
+    if unknown:
+        raise ValueError(f"record options {sorted(unknown)} are unknown; known: {sorted(DEFAULT_OPTIONS)}")
+    if options["image_padding"] not in PADDINGS:
+        raise ValueError(f"record option image_padding must be one of {PADDINGS}, got {options['image_padding']!r}")
+    if not isinstance(options["scale_depth"], bool):
+        raise ValueError(f"record option scale_depth must be true or false, got {options['scale_depth']!r}")
+    if options["sparse_collisions"] not in COLLISIONS:
+        raise ValueError(f"record option sparse_collisions must be one of {COLLISIONS}, "
+                         f"got {options['sparse_collisions']!r}")
+
+
 def compose(ops: tuple[OpRecord, ...], batch: int, size: tuple[int, int]) -> torch.Tensor:
     """``A = A_n ... A_1`` (B,3,3) float64 of the geometric ops among ``ops``."""
     matrix = Fn.eye(batch)
@@ -97,8 +117,15 @@ def size_matches(h: int, w: int, big_h: int, big_w: int) -> bool:
         return False
     if h * big_w == w * big_h:
         return True
-    guesses = {max(1, round(big_h / h)), max(1, round(big_w / w))}
-    return any(abs(h - big_h / k) < 1 and abs(w - big_w / k) < 1 for g in guesses for k in (g - 1, g, g + 1) if k >= 1)
+    # |n - N/k| < 1  <=>  N/(n+1) < k < N/(n-1): scan the integers in both intervals
+    lo = max(big_h / (h + 1), big_w / (w + 1))
+    hi = min(big_h / (h - 1) if h > 1 else float("inf"), big_w / (w - 1) if w > 1 else float("inf"))
+    k = max(1, math.floor(lo))
+    while k <= hi and k <= max(big_h, big_w):
+        if abs(h - big_h / k) < 1 and abs(w - big_w / k) < 1:
+            return True
+        k += 1
+    return False
 
 
 @dataclass(frozen=True)
@@ -136,6 +163,7 @@ class Record:
             raise ValueError("record matrix contains NaN or inf")
         size = (int(self.size[0]), int(self.size[1]))
         options = {**DEFAULT_OPTIONS, **dict(self.options)}
+        _check_options(options)
         object.__setattr__(self, "_matrix", m)
         object.__setattr__(self, "size", size)
         object.__setattr__(self, "ops", tuple(self.ops))
@@ -259,7 +287,8 @@ class Record:
         if self._groups.all_identity and not scale:
             return x if owned else x.clone()
         mode, padding = ("bilinear", self.options["image_padding"]) if kind == "image" else ("nearest", "zeros")
-        work = x if x.dtype in (torch.float32, torch.float64) else x.float()
+        wide = x.dtype in (torch.int32, torch.int64) and x.device.type in ("cpu", "cuda")  # exact beyond 2**24
+        work = x if x.dtype in (torch.float32, torch.float64) else x.double() if wide else x.float()
         out = Fn.warp(work, self._theta_inv, self._groups, mode=mode, padding_mode=padding).to(x.dtype)
         return out / Fn.per_sample(self.zoom, out) if scale else out
 
@@ -350,6 +379,9 @@ class Record:
                 want = (1,) if k == "seed" else (b,)
                 if tuple(v.shape) != want:
                     raise ValueError(f"record op {i} ({op.name}) param {k!r} has shape {tuple(v.shape)}, expected {want}")
+                dtype = {"applied": torch.bool, "seed": torch.int64}.get(k, torch.float64)
+                if v.dtype != dtype:
+                    raise ValueError(f"record op {i} ({op.name}) param {k!r} is {v.dtype}, expected {dtype}")
         if not self.ops:
             return  # apply_matrix: the matrix is the whole geometry
         expect = compose(self.ops, b, self.size)

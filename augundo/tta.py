@@ -29,7 +29,8 @@ class TTAResult(NamedTuple):
         pred: (B,C,h,w) the merged prediction in the original frame.
         count: (B,1,h,w) int64, how many copies saw each pixel (>= 1: the original copy sees all).
         spread: (B,C,h,w) over those copies: the standard deviation (``merge="mean"``) or the
-            median absolute deviation from the median (``merge="median"``); 0 where count is 1.
+            median absolute deviation from the median (``merge="median"``; with an even count a
+            median is the mean of the two middle values); 0 where count is 1.
     """
 
     pred: torch.Tensor
@@ -109,6 +110,8 @@ def tta(
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
     if n == 1:
         pred = predict(dict(batch))
+        if not isinstance(pred, torch.Tensor) or pred.ndim != 4 or pred.shape[0] != b:
+            raise ValueError(f"predict must return (B,C,h,w) with B = {b}, got {getattr(pred, 'shape', pred)!r}")
         ones = torch.ones(b, 1, *pred.shape[-2:], dtype=torch.int64, device=pred.device)
         return TTAResult(pred, ones, torch.zeros_like(pred))
     out, record = pipe(_repeat(batch, b, n - 1), generator=make_generator(generator))
@@ -129,7 +132,15 @@ def _merge(stack: torch.Tensor, seen: torch.Tensor, merge: str) -> TTAResult:
         mean = (stack * w).sum(0) / count
         spread = (((stack - mean) ** 2 * w).sum(0) / count).sqrt()
         return TTAResult(mean, count, spread)
-    masked = stack.masked_fill(~seen, float("nan"))
-    med = masked.nanmedian(0).values
-    mad = (masked - med).abs().nanmedian(0).values
+    med = _masked_median(stack, seen, count)
+    mad = _masked_median((stack - med).abs(), seen, count)
     return TTAResult(med, count, mad)
+
+
+def _masked_median(stack: torch.Tensor, seen: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+    """Per pixel, the median over the copies that saw it; with an even count, the mean of the two
+    middle values (torch's median would take the lower one, biased low for depth)."""
+    ordered = stack.masked_fill(~seen, float("inf")).sort(0).values  # unseen copies sort last
+    lo = ((count - 1) // 2).unsqueeze(0).expand(1, *stack.shape[1:])
+    hi = (count // 2).unsqueeze(0).expand(1, *stack.shape[1:])
+    return (ordered.gather(0, lo) + ordered.gather(0, hi)).squeeze(0) / 2

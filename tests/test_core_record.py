@@ -286,3 +286,48 @@ def test_scale_depth_undo_brings_depth_back() -> None:
     assert float((ratio - 1).abs().max()) < 0.03
     plain, _ = record.undo(out["depth"], scale_depth=False)
     assert float((plain / batch["depth"])[valid].median()) == pytest.approx(1 / 1.2, abs=0.01)
+
+
+# --------------------------------------------------------------------------- review follow-ups
+
+
+def test_record_options_are_checked() -> None:
+    d, _ = _dict()
+    for key, bad in (("scale_depth", "no"), ("sparse_collisions", "bogus"), ("image_padding", "edge")):
+        e = dict(d, options={**d["options"], key: bad})
+        with pytest.raises(ValueError, match=key):
+            augundo.Record.from_dict(e)
+    with pytest.raises(ValueError, match="unknown"):
+        augundo.Record.from_dict(dict(d, options={**d["options"], "colour": True}))
+
+
+def test_from_dict_names_a_param_of_the_wrong_dtype() -> None:
+    for k, dtype in (("angle", "float32"), ("applied", "int64")):
+        d, _ = _dict()
+        d["ops"][2]["params"][k]["dtype"] = dtype
+        with pytest.raises(ValueError, match=f"Rotate.*{k}"):
+            augundo.Record.from_dict(d)
+
+
+def test_op_record_attributes_cannot_be_deleted() -> None:
+    _, record = augundo.Pipeline(GEOMETRY)(make_batch(), generator=0)
+    with pytest.raises(AttributeError):
+        del record.ops[0].code
+
+
+def test_every_floor_and_ceil_rounding_is_accepted() -> None:
+    from augundo.record import size_matches
+    for big in ((228, 304), (569, 1293), (375, 1242), (480, 640), (500, 741), (97, 203)):
+        for k in (2, 3, 4, 8, 16, 32, 64):
+            for h in {big[0] // k, -(-big[0] // k)}:
+                for w in {big[1] // k, -(-big[1] // k)}:
+                    if h >= 1 and w >= 1:
+                        assert size_matches(h, w, *big), (big, k, h, w)
+    assert not size_matches(8, 30, 228, 304) and not size_matches(100, 300, 375, 1242)
+
+
+def test_wide_integer_labels_move_exactly() -> None:
+    _, record = augundo.Pipeline([HorizontalFlip(p=1.0), Rotate((10.0, 10.0), p=1.0)])(make_batch(), generator=0)
+    labels = (2**40 + torch.arange(48 * 96)).view(1, 1, 48, 96).repeat(3, 1, 1, 1)
+    moved = record.apply(labels, "label")
+    assert bool(torch.isin(moved[moved != 0], labels).all())

@@ -29,7 +29,7 @@ from augundo import (
 )
 
 B, H, W = 4, 64, 224
-LUMA = torch.tensor([0.299, 0.587, 0.114])
+LUMA = torch.tensor([0.2989, 0.587, 0.114])  # torchvision's rgb_to_grayscale (kornia's is 0.299)
 
 
 def gray(x: torch.Tensor) -> torch.Tensor:
@@ -73,7 +73,8 @@ def test_contrast_reference_and_kornia() -> None:
     x = batch["image"]
     ref = (c * x + (1 - c) * gray(x).mean(dim=(2, 3), keepdim=True)).clamp(0, 1)
     assert torch.allclose(out["image"], ref, atol=1e-5)
-    assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()), atol=1e-5)
+    # kornia's grey uses 0.299 for red: within 1e-4 of torchvision's
+    assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()), atol=2e-4)
 
 
 def test_saturation_reference_and_kornia() -> None:
@@ -84,7 +85,7 @@ def test_saturation_reference_and_kornia() -> None:
     ref = (s * x + (1 - s) * gray(x)).clamp(0, 1)
     assert torch.allclose(out["image"], ref, atol=1e-5)
     assert torch.allclose(out["image"], ke.adjust_saturation_with_gray_subtraction(x, params["factor"].float()),
-                          atol=1e-5)
+                          atol=2e-4)
     grey, _, _ = one(Saturation((0.0, 0.0), p=1.0), batch)  # factor 0 gives the luma in all channels
     assert torch.allclose(grey["image"], gray(x).expand_as(x), atol=1e-5)
 
@@ -175,13 +176,22 @@ def tv_hue(x, h):
     return ke.adjust_hue(x, 2 * math.pi * h)
 
 
+def test_grey_is_torchvisions() -> None:
+    """Saturation 0 of pure red is torchvision's grey, 0.2989 (ITU-R 601 and kornia: 0.299)."""
+    red = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64).view(1, 3, 1, 1).expand(1, 3, 2, 2).contiguous()
+    out, _, _ = one(Saturation((0.0, 0.0), p=1.0), {"image": red})
+    assert torch.allclose(out["image"], torch.tensor(0.2989, dtype=torch.float64), atol=1e-12)
+
+
 def test_brightness_then_contrast_clamps_in_between() -> None:
     """Brightness 1.5 then Contrast 0.5 on the pixel pair (0.9, 0.1): torchvision clamps after the
     brightness, (1.0, 0.15), then blends with their mean: (0.7875, 0.3625); one fused matrix
     clamped once would give (1.0, 0.45)."""
     x = torch.tensor([0.9, 0.1]).view(1, 1, 1, 2).expand(1, 3, 1, 2).contiguous()
     out, _ = augundo.Pipeline([Brightness((1.5, 1.5), p=1.0), Contrast((0.5, 0.5), p=1.0)])({"image": x}, generator=0)
-    assert torch.allclose(out["image"][0, 0, 0], torch.tensor([0.7875, 0.3625]), atol=1e-6)
+    # (torchvision's grey weights sum to 0.9999, hence 3e-5 from the figures computed with weights summing to 1)
+    assert torch.allclose(out["image"][0, 0, 0], torch.tensor([0.7875, 0.3625]), atol=1e-4)
+    assert not torch.allclose(out["image"][0, 0, 0], torch.tensor([1.0, 0.45]), atol=0.05)
 
 
 @pytest.mark.parametrize("seed", range(4))

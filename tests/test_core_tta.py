@@ -83,3 +83,11 @@ def test_tta_n1_is_the_plain_prediction_and_errors() -> None:
         augundo.tta(equivariant, batch, "kitti-mono")
     with pytest.raises(ValueError, match="predict must return"):
         augundo.tta(lambda b: b["image"][:1, :1], batch, pipe, n=2)
+
+
+def test_tta_median_of_an_even_count_is_the_middle_mean() -> None:
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([HorizontalFlip(p=1.0)])
+    outputs = iter([torch.full((1, 1, 32, 64), 2.0), torch.full((1, 1, 32, 64), 6.0)])
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=2, merge="median", generator=0)
+    assert torch.allclose(res.pred, torch.tensor(4.0)) and torch.allclose(res.spread, torch.tensor(2.0))

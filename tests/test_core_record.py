@@ -280,7 +280,7 @@ def test_scale_depth_undo_brings_depth_back() -> None:
     batch["depth"] = 5 + torch.linspace(0, 10, 48).view(1, 1, 48, 1).expand(3, 1, 48, 96).contiguous()  # smooth
     pipe = augundo.Pipeline([Resize((1.2, 1.2), p=1.0)], scale_depth=True)
     out, record = pipe(batch, generator=0)
-    assert torch.allclose(out["depth"][:, :, 24, 48], torch.tensor(batch["depth"][0, 0, 24, 48] / 1.2), atol=0.2)
+    assert torch.allclose(out["depth"][:, :, 24, 48], batch["depth"][0, 0, 24, 48] / 1.2, atol=0.2)
     undone, valid = record.undo(out["depth"])  # pretend the network predicted the augmented depth exactly
     ratio = (undone / batch["depth"])[valid]
     assert float((ratio - 1).abs().max()) < 0.03

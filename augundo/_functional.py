@@ -377,7 +377,7 @@ def saturation_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
 # Elements per plane in one block of the hue kernel (all samples of the block together): its ~45
 # elementwise passes then run on data that stays in the CPU caches, measured 2-3x faster than
 # whole-image passes on a 2-core machine, with few enough blocks that launch overhead stays small.
-HUE_BLOCK = 32768
+HUE_BLOCK = 65536
 
 
 def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:

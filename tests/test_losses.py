@@ -337,7 +337,7 @@ def test_total_loss_weights_and_gradients():
     loss, terms = total_loss(tgt, [ref], tgt_d, [ref_d], [p], [pi], intrinsics())
     assert LossWeights() == LossWeights(photo=1.0, smooth=0.1, geometry=0.5)
     torch.testing.assert_close(loss.detach(), terms["photo"] + 0.1 * terms["smooth"] + 0.5 * terms["geometry"])
-    assert set(terms) == {"photo", "smooth", "geometry"} and not any(t.requires_grad for t in terms.values())
+    assert set(terms) == {"photo", "smooth", "geometry", "photo_frac", "auto_frac"} and not any(t.requires_grad for t in terms.values())
     loss.backward()
     for name, t in [("tgt_depth", tgt_d), ("ref_depth", ref_d), ("pose", p), ("pose_inv", pi)]:
         assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0, name

@@ -125,6 +125,46 @@ def test_every_mode_trains_and_writes_its_run(world, tmp_path, mode):
         assert fractions == [1.0, 1.0]
 
 
+def test_undo_costs_the_photometric_term_no_more_than_its_own_invalid_pixels(world, tmp_path):
+    """Same batch, same initial weights: augundo's photo_frac >= valid_frac x none's photo_frac - 0.03.
+
+    The photometric residual needs only the target depth, the pose and the original reference, so
+    an invalid *reference* depth must not remove target pixels from the photometric mean.
+    """
+    kw = dict(steps=1, batch_size=4, preset="kitti-mono")
+    none = Trainer(opts(world, tmp_path / "none", aug="none", **kw))
+    aug = Trainer(opts(world, tmp_path / "aug", aug="augundo", **kw))
+    batches = none.batches()
+    for _ in range(3):
+        batch = next(batches)
+        s_none, s_aug = none.train_step(batch), aug.train_step(batch)
+        assert s_none["valid_frac"] == 1.0 and 0 < s_aug["valid_frac"] < 1
+        assert s_aug["photo_frac"] >= s_aug["valid_frac"] * s_none["photo_frac"] - 0.03, (s_aug, s_none)
+        for net in ("depth_net", "pose_net"):  # next batch: the same weights again
+            getattr(aug, net).load_state_dict(getattr(none, net).state_dict())
+
+
+def test_log_has_the_diagnostics_of_the_degenerate_phase(world, tmp_path):
+    run = tmp_path / "diag"
+    train(opts(world, run, aug="none", steps=2))
+    for r in read_log(run):
+        assert 0 < float(r["photo_frac"]) <= 1 and 0 < float(r["auto_frac"]) <= 1
+        assert float(r["t_norm"]) > 0 and np.isfinite(float(r["t_fwd"]))
+        assert 0.09 < float(r["depth_min"]) <= float(r["depth_med"]) <= float(r["depth_max"]) <= 100.01
+
+
+def test_augundo_without_ref_augmentation_augments_only_the_target():
+    s = _snippet()
+    pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
+    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0), augment_refs=False)
+    assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
+    assert all(a is r for a, r in zip(v.depth_in.refs, s.refs))  # references go in as they are
+    depths = [[f[:, :1] + 1] for f in (v.depth_in.tgt, *v.depth_in.refs)]
+    undone, valid = v.undo(depths)
+    assert torch.equal(undone[0][0], s.tgt[:, :1] + 1) and bool(valid[0].all())
+    assert valid[1:] == [None, None] and undone[1][0] is depths[1][0]
+
+
 def test_training_changes_the_weights(world, tmp_path):
     t = Trainer(opts(world, tmp_path / "w"))
     nets = {"depth": t.depth_net, "pose": t.pose_net}

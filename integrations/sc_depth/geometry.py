@@ -25,7 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["check_shape", "euler2mat", "pose_vec2mat", "pixel_grid", "pixel2cam", "cam2pixel", "inverse_warp"]
+__all__ = ["check_shape", "euler2mat", "pose_vec2mat", "pixel_grid", "pixel2cam", "cam2pixel", "inverse_warp",
+           "warp_with_grid", "sample_validity"]
 
 _MIN_Z = 1e-3  # the release's clamp on the projected depth
 _SRC_VALID_MIN = 0.999  # a bilinear sample of the source validity above this touches only valid pixels
@@ -139,6 +140,56 @@ def cam2pixel(cam_coords: Tensor, proj_rot: Tensor, proj_tr: Tensor, padding_mod
     return grid, z.reshape(b, 1, h, w)
 
 
+def warp_with_grid(
+    img: Tensor, depth: Tensor, ref_depth: Tensor, pose: Tensor, K: Tensor, padding_mode: str = "zeros",
+    *, align_corners: bool = False,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """:func:`inverse_warp` without a source validity, also returning the sampling grid.
+
+    Returns:
+        warped_img, valid_mask (float 0/1, in view), projected_depth, computed_depth as in
+        :func:`inverse_warp`, and grid: (B, H, W, 2) the normalised sampling coordinates (for
+        :func:`sample_validity`).
+    """
+    where = "inverse_warp"
+    check_shape(img, "img", (None, None, None, None), where)
+    b, _, h, w = img.shape
+    check_shape(depth, "depth", (b, 1, h, w), where)
+    check_shape(ref_depth, "ref_depth", (b, 1, h, w), where)
+    check_shape(pose, "pose", (b, 6), where)
+    check_shape(K, "K", (b, 3, 3), where)
+    if padding_mode not in ("zeros", "border"):
+        raise ValueError(f"{where}: `padding_mode` must be 'zeros' or 'border', got {padding_mode!r}")
+
+    cam_coords = pixel2cam(depth, torch.linalg.inv(K))
+    proj = K @ pose_vec2mat(pose)  # target camera -> source pixels, (B, 3, 4)
+    grid, computed_depth = cam2pixel(cam_coords, proj[:, :, :3], proj[:, :, 3:], padding_mode)
+    warped = F.grid_sample(img, grid, padding_mode=padding_mode, align_corners=align_corners)
+    projected_depth = F.grid_sample(ref_depth, grid, padding_mode=padding_mode, align_corners=align_corners)
+    valid = (grid.abs().max(dim=-1)[0] <= 1).unsqueeze(1).to(img.dtype)
+    return warped, valid, projected_depth, computed_depth, grid
+
+
+def sample_validity(src_valid: Tensor, grid: Tensor, *, align_corners: bool = False) -> Tensor:
+    """Target pixels whose bilinear sample at ``grid`` touches only valid source pixels.
+
+    Args:
+        src_valid: (B, 1, H, W) bool validity of the source frame (e.g. AugUndo's undo validity).
+        grid: (B, H, W, 2) sampling grid from :func:`warp_with_grid`.
+        align_corners: as the warp was sampled.
+
+    Returns:
+        (B, 1, H, W) bool. Out-of-view samples read the border (they are excluded by the in-view
+        mask anyway), so validity never blends with the outside.
+    """
+    b, h, w = grid.shape[0], grid.shape[1], grid.shape[2]
+    check_shape(src_valid, "src_valid", (b, 1, h, w), "inverse_warp")
+    if src_valid.dtype != torch.bool:
+        raise TypeError(f"inverse_warp: `src_valid` must be a bool tensor, got {src_valid.dtype}")
+    touched = F.grid_sample(src_valid.to(grid.dtype), grid.detach(), padding_mode="border", align_corners=align_corners)
+    return touched > _SRC_VALID_MIN
+
+
 def inverse_warp(
     img: Tensor, depth: Tensor, ref_depth: Tensor, pose: Tensor, K: Tensor, padding_mode: str = "zeros",
     *, align_corners: bool = False, src_valid: Tensor | None = None,
@@ -163,31 +214,13 @@ def inverse_warp(
 
     Returns:
         warped_img: (B, C, H, W) source image seen from the target view.
-        valid_mask: (B, 1, H, W) float 0/1, projection inside the source image (both coordinates in [-1, 1]).
+        valid_mask: (B, 1, H, W) float 0/1, projection inside the source image (both coordinates in
+            [-1, 1]) and, with ``src_valid``, a sample of valid source pixels only.
         projected_depth: (B, 1, H, W) source depth sampled at the projection.
         computed_depth: (B, 1, H, W) target points' depth in the source camera (>= 1e-3).
     """
-    where = "inverse_warp"
-    check_shape(img, "img", (None, None, None, None), where)
-    b, _, h, w = img.shape
-    check_shape(depth, "depth", (b, 1, h, w), where)
-    check_shape(ref_depth, "ref_depth", (b, 1, h, w), where)
-    check_shape(pose, "pose", (b, 6), where)
-    check_shape(K, "K", (b, 3, 3), where)
-    if padding_mode not in ("zeros", "border"):
-        raise ValueError(f"{where}: `padding_mode` must be 'zeros' or 'border', got {padding_mode!r}")
-
-    cam_coords = pixel2cam(depth, torch.linalg.inv(K))
-    proj = K @ pose_vec2mat(pose)  # target camera -> source pixels, (B, 3, 4)
-    grid, computed_depth = cam2pixel(cam_coords, proj[:, :, :3], proj[:, :, 3:], padding_mode)
-    warped = F.grid_sample(img, grid, padding_mode=padding_mode, align_corners=align_corners)
-    projected_depth = F.grid_sample(ref_depth, grid, padding_mode=padding_mode, align_corners=align_corners)
-    valid = grid.abs().max(dim=-1)[0] <= 1
+    warped, valid, projected_depth, computed_depth, grid = warp_with_grid(
+        img, depth, ref_depth, pose, K, padding_mode, align_corners=align_corners)
     if src_valid is not None:
-        check_shape(src_valid, "src_valid", (b, 1, h, w), where)
-        if src_valid.dtype != torch.bool:
-            raise TypeError(f"{where}: `src_valid` must be a bool tensor, got {src_valid.dtype}")
-        # border padding: validity never blends with the outside (out-of-view is excluded above).
-        touched = F.grid_sample(src_valid.to(img.dtype), grid.detach(), padding_mode="border", align_corners=align_corners)
-        valid = valid & (touched[:, 0] > _SRC_VALID_MIN)
-    return warped, valid.unsqueeze(1).to(img.dtype), projected_depth, computed_depth
+        valid = valid * sample_validity(src_valid, grid, align_corners=align_corners).to(valid.dtype)
+    return warped, valid, projected_depth, computed_depth

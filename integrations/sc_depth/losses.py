@@ -12,14 +12,18 @@ smoothness term all depend on that scale, so here images are taken in [0, 1] and
 
 AugUndo validity (not in the release). ``valid`` (B, 1, H, W) bool marks target pixels whose
 (undone) depth is meaningful; ``ref_valids`` optionally does the same per reference frame.
-- Direction target <- ref (loss on target pixels): an invalid target pixel has no trustworthy depth,
-  so it is dropped from the photometric and geometry means. Because SSIM reads a 3x3 window of the
-  warped image (whose every pixel moved with its own depth), the photometric term additionally drops
-  target pixels with an invalid 3x3 neighbour (the mask is eroded once when ``with_ssim``).
-- Direction ref <- target (loss on ref pixels, the *target* depth is sampled): a ref pixel is
-  dropped when the bilinear sample of the target depth (and image) touches an invalid target pixel,
-  i.e. when the target validity warped into the ref view is not 1 (``inverse_warp(src_valid=...)``).
-  The ref pixels' own validity comes from ``ref_valids`` (all valid when ``None``).
+Each pairwise term warps a source frame into a "target" frame of the pair (the target itself for
+target <- ref, the ref for ref <- target) with the *target's* depth; only what is unknown is masked:
+- An invalid target pixel has no trustworthy depth, so it is dropped from the photometric and
+  geometry means. Because SSIM reads a 3x3 window of the warped image (whose every pixel moved with
+  its own depth), the photometric term also drops target pixels with an invalid 3x3 neighbour (the
+  mask is eroded once when ``with_ssim``).
+- The photometric residual uses the target depth, the pose and the *original* source image, which
+  is known everywhere. The source frame's depth enters only through M = 1 - D_diff and the geometry
+  term, so where its bilinear sample touches an invalid source pixel, that pixel keeps M = 1 and is
+  left out of the geometry mean only (:func:`.geometry.sample_validity`).
+- A frame's own validity is ``valid`` for the target and ``ref_valids`` for the refs (all valid when
+  ``None``).
 - Smoothness: only neighbour pairs with both pixels valid count, and the depth is normalised by its
   mean over valid pixels.
 With every pixel valid each loss equals its released value.
@@ -33,10 +37,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .geometry import check_shape, inverse_warp
+from .geometry import check_shape, sample_validity, warp_with_grid
 from .networks import normalize_image
 
-__all__ = ["LossWeights", "SSIM", "ssim", "mean_on_mask", "pairwise_loss", "photo_and_geometry_loss",
+__all__ = ["LossWeights", "PairMasks", "SSIM", "ssim", "mean_on_mask", "pairwise_loss", "photo_and_geometry_loss",
            "smooth_loss", "total_loss"]
 
 DepthScales = Tensor | Sequence[Tensor]
@@ -108,6 +112,63 @@ def _erode3(valid: Tensor) -> Tensor:
     return ~F.max_pool2d((~valid).to(torch.float32), 3, 1, 1).bool()
 
 
+@dataclass(frozen=True)
+class PairMasks:
+    """Pixel fractions of one pairwise term (detached scalars, for logging).
+
+    photo: target pixels that reach the photometric mean (in view, valid, kept by the auto-mask,
+    3x3-eroded validity for SSIM). geometry: those that reach the geometry mean (also needs a valid
+    sampled reference depth). auto: the fraction of the target's valid pixels that the auto-mask keeps
+    (1 without it).
+    """
+
+    photo: Tensor
+    geometry: Tensor
+    auto: Tensor
+
+
+def _pairwise(
+    tgt_img: Tensor, ref_img: Tensor, tgt_depth: Tensor, ref_depth: Tensor, pose: Tensor, K: Tensor, *,
+    tgt_valid: Tensor | None, ref_valid: Tensor | None, with_ssim: bool, with_mask: bool,
+    with_auto_mask: bool, padding_mode: str, align_corners: bool, min_valid: int,
+) -> tuple[Tensor, Tensor, PairMasks]:
+    """:func:`pairwise_loss` that also returns the mask fractions."""
+    warped, in_view, projected, computed, grid = warp_with_grid(
+        ref_img, tgt_depth, ref_depth, pose, K, padding_mode, align_corners=align_corners)
+    diff_img = (tgt_img - warped).abs().clamp(0, 1)  # L1 of Eq. 3.1 (clamped as released)
+    diff_depth = ((computed - projected).abs() / (computed + projected)).clamp(0, 1)  # D_diff, Eq. 3.4
+    valid = in_view
+    if tgt_valid is not None:
+        valid = valid * tgt_valid.to(valid.dtype)
+    auto = torch.ones((), dtype=valid.dtype, device=valid.device)
+    if with_auto_mask:  # keep pixels the warp explains better than no motion (release: replaces valid)
+        identity = (tgt_img - ref_img).abs().mean(dim=1, keepdim=True)
+        keep = (diff_img.mean(dim=1, keepdim=True) < identity).to(valid.dtype)
+        own = torch.ones_like(keep) if tgt_valid is None else tgt_valid.to(keep.dtype)
+        auto = ((keep * own).sum() / own.sum().clamp(min=1)).detach()
+        valid = keep * valid
+    valid_photo = valid
+    if tgt_valid is not None and with_ssim:  # SSIM reads a 3x3 window
+        valid_photo = valid * _erode3(tgt_valid).to(valid.dtype)
+    # The photometric residual needs only the target depth, the pose and the original reference
+    # image; the reference depth enters through M = 1 - D_diff and the geometry term alone. So an
+    # unknown (invalid) sampled reference depth drops the pixel from the geometry mean and leaves
+    # M = 1 there, and the photometric mask is in view AND target validity AND auto-mask.
+    valid_geometry, weight = valid, 1 - diff_depth
+    if ref_valid is not None:
+        ref_ok = sample_validity(ref_valid, grid, align_corners=align_corners)
+        valid_geometry = valid * ref_ok.to(valid.dtype)
+        weight = torch.where(ref_ok, weight, torch.ones_like(weight))
+    if with_ssim:
+        diff_img = 0.15 * diff_img + 0.85 * ssim(tgt_img, warped)  # Eq. 3.2, lambda_i = 0.15, lambda_s = 0.85
+    if with_mask:
+        diff_img = diff_img * weight  # self-discovered mask M = 1 - D_diff, Eq. 3.6-3.7 (not detached)
+    photo = mean_on_mask(diff_img, valid_photo, min_valid)  # Eq. 3.7: mean over V
+    geometry = mean_on_mask(diff_depth, valid_geometry, min_valid)  # Eq. 3.5
+    masks = PairMasks(valid_photo.mean().detach(), valid_geometry.mean().detach(), auto)
+    return photo, geometry, masks
+
+
 def pairwise_loss(
     tgt_img: Tensor, ref_img: Tensor, tgt_depth: Tensor, ref_depth: Tensor, pose: Tensor, K: Tensor, *,
     tgt_valid: Tensor | None = None, ref_valid: Tensor | None = None, with_ssim: bool = True,
@@ -130,24 +191,10 @@ def pairwise_loss(
     Returns:
         (photo, geometry) scalars: Eq. 3.7 and Eq. 3.5.
     """
-    warped, valid, projected, computed = inverse_warp(
-        ref_img, tgt_depth, ref_depth, pose, K, padding_mode, align_corners=align_corners, src_valid=ref_valid)
-    diff_img = (tgt_img - warped).abs().clamp(0, 1)  # L1 of Eq. 3.1 (clamped as released)
-    diff_depth = ((computed - projected).abs() / (computed + projected)).clamp(0, 1)  # D_diff, Eq. 3.4
-    if tgt_valid is not None:
-        valid = valid * tgt_valid.to(valid.dtype)
-    if with_auto_mask:  # keep pixels the warp explains better than no motion (release: replaces valid)
-        identity = (tgt_img - ref_img).abs().mean(dim=1, keepdim=True)
-        valid = (diff_img.mean(dim=1, keepdim=True) < identity).to(valid.dtype) * valid
-    valid_photo = valid
-    if tgt_valid is not None and with_ssim:  # SSIM reads a 3x3 window
-        valid_photo = valid * _erode3(tgt_valid).to(valid.dtype)
-    if with_ssim:
-        diff_img = 0.15 * diff_img + 0.85 * ssim(tgt_img, warped)  # Eq. 3.2, lambda_i = 0.15, lambda_s = 0.85
-    if with_mask:
-        diff_img = diff_img * (1 - diff_depth)  # self-discovered mask M = 1 - D_diff, Eq. 3.6-3.7 (not detached)
-    photo = mean_on_mask(diff_img, valid_photo, min_valid)  # Eq. 3.7: mean over V
-    geometry = mean_on_mask(diff_depth, valid, min_valid)  # Eq. 3.5
+    photo, geometry, _ = _pairwise(
+        tgt_img, ref_img, tgt_depth, ref_depth, pose, K, tgt_valid=tgt_valid, ref_valid=ref_valid,
+        with_ssim=with_ssim, with_mask=with_mask, with_auto_mask=with_auto_mask, padding_mode=padding_mode,
+        align_corners=align_corners, min_valid=min_valid)
     return photo, geometry
 
 
@@ -213,6 +260,20 @@ def photo_and_geometry_loss(
     Returns:
         (photo_loss, geometry_loss) scalar tensors (sums of the pairwise means, not averages).
     """
+    photo, geometry, _ = _photo_and_geometry(
+        tgt_img, ref_imgs, tgt_depth, ref_depths, poses, poses_inv, K, valid, ref_valids=ref_valids,
+        max_scales=max_scales, with_ssim=with_ssim, with_mask=with_mask, with_auto_mask=with_auto_mask,
+        padding_mode=padding_mode, align_corners=align_corners, min_valid=min_valid, normalize=normalize)
+    return photo, geometry
+
+
+def _photo_and_geometry(
+    tgt_img: Tensor, ref_imgs: Sequence[Tensor], tgt_depth: DepthScales, ref_depths: Sequence[DepthScales],
+    poses: Sequence[Tensor], poses_inv: Sequence[Tensor], K: Tensor, valid: Tensor | None = None, *,
+    ref_valids: Sequence[Tensor | None] | None, max_scales: int, with_ssim: bool, with_mask: bool,
+    with_auto_mask: bool, padding_mode: str, align_corners: bool, min_valid: int, normalize: bool,
+) -> tuple[Tensor, Tensor, list[PairMasks]]:
+    """:func:`photo_and_geometry_loss`, also returning the masks of the target <- ref terms at scale 0."""
     _check_frames(tgt_img, ref_imgs, ref_valids)
     shape = tuple(tgt_img.shape)
     n = len(ref_imgs)
@@ -235,16 +296,19 @@ def photo_and_geometry_loss(
     photo = torch.zeros((), dtype=tgt.dtype, device=tgt.device)
     geometry = torch.zeros((), dtype=tgt.dtype, device=tgt.device)
     num_scales = min(len(tgt_scales), max_scales)
+    masks = []
     for ref, ref_depth, pose, pose_inv, ref_valid in zip(refs, ref_scales, poses, poses_inv, ref_valids):
         for s in range(min(num_scales, len(ref_depth))):
             td, rd = tgt_scales[s], ref_depth[s]
             if s > 0:
                 td, rd = F.interpolate(td, (h, w), mode="nearest"), F.interpolate(rd, (h, w), mode="nearest")
-            p1, g1 = pairwise_loss(tgt, ref, td, rd, pose, K, tgt_valid=valid, ref_valid=ref_valid, **opts)
-            p2, g2 = pairwise_loss(ref, tgt, rd, td, pose_inv, K, tgt_valid=ref_valid, ref_valid=valid, **opts)
+            p1, g1, m1 = _pairwise(tgt, ref, td, rd, pose, K, tgt_valid=valid, ref_valid=ref_valid, **opts)
+            p2, g2, _ = _pairwise(ref, tgt, rd, td, pose_inv, K, tgt_valid=ref_valid, ref_valid=valid, **opts)
             photo = photo + (p1 + p2)
             geometry = geometry + (g1 + g2)
-    return photo, geometry
+            if s == 0:
+                masks.append(m1)
+    return photo, geometry, masks
 
 
 def _masked_mean(x: Tensor, mask: Tensor | None) -> Tensor:
@@ -326,12 +390,17 @@ def total_loss(
 
     Returns:
         loss: scalar tensor to back-propagate.
-        terms: ``{"photo", "smooth", "geometry"}`` unweighted scalars, detached (for logging).
+        terms: ``{"photo", "smooth", "geometry"}`` unweighted scalars, detached (for logging), and
+        ``photo_frac`` / ``auto_frac``: the fraction of target pixels that reach the photometric mean
+        / that the auto-mask keeps, in the target <- ref terms at scale 0, averaged over the refs.
     """
-    photo, geometry = photo_and_geometry_loss(
+    photo, geometry, masks = _photo_and_geometry(
         tgt_img, ref_imgs, tgt_depth, ref_depths, poses, poses_inv, K, valid, ref_valids=ref_valids,
         max_scales=max_scales, with_ssim=with_ssim, with_mask=with_mask, with_auto_mask=with_auto_mask,
         padding_mode=padding_mode, align_corners=align_corners, min_valid=min_valid, normalize=normalize)
     smooth = smooth_loss(tgt_depth, tgt_img, ref_depths, ref_imgs, valid, ref_valids=ref_valids, normalize=normalize)
     loss = weights.photo * photo + weights.smooth * smooth + weights.geometry * geometry
-    return loss, {"photo": photo.detach(), "smooth": smooth.detach(), "geometry": geometry.detach()}
+    photo_frac = torch.stack([m.photo for m in masks]).mean()
+    auto_frac = torch.stack([m.auto for m in masks]).mean()
+    return loss, {"photo": photo.detach(), "smooth": smooth.detach(), "geometry": geometry.detach(),
+                  "photo_frac": photo_frac, "auto_frac": auto_frac}

@@ -51,23 +51,30 @@ class Views:
     depth_in: Snippet  # the depth network's inputs (K unused)
     pose_in: Snippet  # the pose network's inputs (K unused)
     loss: Snippet  # frames and K of the loss
-    record: augundo.Record | None = None  # augundo: record of the stacked [tgt, *refs] augmentation
+    record: augundo.Record | None = None  # augundo: record of the stacked [tgt, *refs] (or [tgt]) augmentation
+    augmented_frames: int = 0  # augundo: how many leading frames (tgt, then refs) the record covers
 
     def undo(self, depths: list[list[torch.Tensor]]) -> tuple[list[list[torch.Tensor]], list[torch.Tensor | None]]:
-        """augundo: warp every frame's depth scales back; returns (depths, validity per frame).
+        """augundo: warp the augmented frames' depth scales back; returns (depths, validity per frame).
+
+        Frames the record does not cover (the refs with ``--augment-refs no``) pass through with
+        validity ``None`` (all valid).
 
         Args:
             depths: per frame (tgt first, then refs), the list of depth scales (B,1,h,w).
         """
         if self.record is None:
             return depths, [None] * len(depths)
-        n = len(depths)
+        n = self.augmented_frames or len(depths)
+        rest = [list(d) for d in depths[n:]]
+        depths = depths[:n]
         undone_scales, valid = [], None
         for s in range(len(depths[0])):
             out, v = self.record.undo(torch.cat([d[s] for d in depths]))
             undone_scales.append(out.chunk(n))
             valid = v.chunk(n) if s == 0 else valid
-        return [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)], list(valid)
+        undone = [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)]
+        return undone + rest, list(valid) + [None] * len(rest)
 
 
 def _mirror_world(k: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
@@ -109,8 +116,13 @@ def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:
     return Snippet(warped[0], list(warped[1:]), k)
 
 
-def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator) -> Views:
-    """Build the networks' and the loss's views of ``snippet`` for ``mode``."""
+def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator, *,
+               augment_refs: bool = True) -> Views:
+    """Build the networks' and the loss's views of ``snippet`` for ``mode``.
+
+    ``augment_refs`` (augundo only): augment the reference frames' depth-net inputs too, each
+    independently (True), or only the target's, as AugUndo's Algorithm 1 does (False).
+    """
     if mode == "none":
         return Views(snippet, snippet, snippet)
     if mode == "standard":
@@ -125,8 +137,11 @@ def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, gener
         aug = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
         return Views(aug, aug, aug)
     if mode == "augundo":
+        if not augment_refs:  # Algorithm 1: only I_t is augmented
+            out, record = pipe({"image": snippet.tgt}, generator=generator)
+            return Views(Snippet(out["image"], snippet.refs, snippet.K), snippet, snippet, record, 1)
         frames = torch.cat([snippet.tgt, *snippet.refs])  # every depth-net input augmented independently
         out, record = pipe({"image": frames}, generator=generator)
         parts = out["image"].chunk(1 + len(snippet.refs))
-        return Views(Snippet(parts[0], list(parts[1:]), snippet.K), snippet, snippet, record)
+        return Views(Snippet(parts[0], list(parts[1:]), snippet.K), snippet, snippet, record, 1 + len(snippet.refs))
     raise ValueError(f"unknown augmentation mode {mode!r}")

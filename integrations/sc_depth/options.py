@@ -20,6 +20,13 @@ def parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _yes_no(text: str) -> bool:
+    value = str(text).strip().lower()
+    if value not in ("yes", "no"):
+        raise argparse.ArgumentTypeError(f"expected yes or no, got {text!r}")
+    return value == "yes"
+
+
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
@@ -33,6 +40,7 @@ class TrainOptions:
     aug: str = "augundo"
     preset: str = "kitti-mono"
     disable: list[str] = field(default_factory=list)
+    augment_refs: bool = True
     steps: int = 1000
     batch_size: int = 4
     size: tuple[int, int] = (128, 416)
@@ -73,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aug", choices=AUG_MODES, default=d.aug)
     p.add_argument("--preset", default=d.preset, help="augundo preset for naive/augundo (default kitti-mono)")
     p.add_argument("--disable", type=_csv, default=[], metavar="CODES", help="paper codes to disable, e.g. ROT,TRN")
+    p.add_argument("--augment-refs", type=_yes_no, default=d.augment_refs, metavar="yes|no",
+                   help="augundo: augment the reference frames' depth-net inputs too (yes) or only the target's "
+                        "(no, AugUndo's Algorithm 1)")
     p.add_argument("--steps", type=int, default=d.steps, help="total optimisation steps")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--size", type=parse_size, default=d.size, metavar="HxW")

@@ -39,7 +39,12 @@ from .modes import Snippet, Views, make_views
 from .networks import DispResNet, PoseResNet
 from .options import TrainOptions, parse_train
 
-LOG_FIELDS = ["step", "loss", "photo", "smooth", "geometry", "valid_frac", "skipped", "lr"]
+# Step statistics, named once: the loss terms, the mask fractions and the diagnostics of the
+# degenerate phase (docs/training.md): mean translation norm of the predicted poses, their forward
+# component (> 0: the camera moves forward), and the target depth's range.
+STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
+              "t_norm", "t_fwd", "depth_min", "depth_med", "depth_max")
+LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
 
 
 class Trainer:
@@ -102,7 +107,8 @@ class Trainer:
         self.pose_net.train()
         # BatchNorm running statistics move in the forward pass; keep them to undo a skipped step
         buffers = [b.detach().clone() for net in self._nets() for b in net.buffers()]
-        views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device), self.pipe, self.aug_generator)
+        views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device), self.pipe, self.aug_generator,
+                           augment_refs=self.opts.augment_refs)
         depths, valids = self.predict_depths(views)
         poses, poses_inv = self.predict_poses(views)
         loss, terms = self.compute_losses(views, depths, valids, poses, poses_inv)
@@ -118,8 +124,7 @@ class Trainer:
             if self.bad_in_a_row >= self.opts.max_bad_steps:
                 raise FloatingPointError(f"{self.bad_in_a_row} non-finite losses in a row (last at step "
                                          f"{self.step + 1}); lower --lr or check the data")
-            return {"loss": float("nan"), "photo": float("nan"), "smooth": float("nan"),
-                    "geometry": float("nan"), "valid_frac": float("nan"), "skipped": 1}
+            return {**dict.fromkeys(STEP_STATS, float("nan")), "skipped": 1}
         self.bad_in_a_row = 0
         loss.backward()
         if self.world > 1:
@@ -127,13 +132,13 @@ class Trainer:
         self.optimizer.step()
         if self.world > 1:
             self._broadcast(with_parameters=False)  # BatchNorm statistics follow rank 0, as DDP's
-        stats = torch.stack([loss.detach(), terms["photo"], terms["smooth"], terms["geometry"],
-                             valids[0].float().mean() if valids[0] is not None else loss.new_tensor(1.0)])
+        stats = torch.stack([loss.detach(), *(terms[k] for k in STEP_STATS[1:4]),
+                             valids[0].float().mean() if valids[0] is not None else loss.new_tensor(1.0),
+                             terms["photo_frac"], terms["auto_frac"], *_diagnostics(depths[0][0], poses)])
         if self.world > 1:
             dist.all_reduce(stats)
             stats /= self.world
-        values = stats.tolist()
-        return dict(zip(["loss", "photo", "smooth", "geometry", "valid_frac"], values), skipped=0)
+        return dict(zip(STEP_STATS, stats.tolist()), skipped=0)
 
     # ------------------------------------------------------------------ validation
 
@@ -189,8 +194,9 @@ class Trainer:
     def load(self, path: Path) -> None:
         """Continue from a last.pt: weights, optimiser, step, every RNG state (this rank's)."""
         ckpt = torch.load(path, map_location="cpu", weights_only=False)  # RNG states must stay on the CPU
+        defaults = asdict(TrainOptions())  # an option added after the run was written had its default
         changed = sorted(k for k, v in asdict(self.opts).items()
-                         if k not in self.RESUMABLE and _jsonish(ckpt["options"].get(k)) != _jsonish(v))
+                         if k not in self.RESUMABLE and _jsonish(ckpt["options"].get(k, defaults[k])) != _jsonish(v))
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
         if int(ckpt.get("world_size", 1)) != self.world:
@@ -295,6 +301,21 @@ class Trainer:
 
 
 # ---------------------------------------------------------------------- helpers
+
+
+@torch.no_grad()
+def _diagnostics(depth: torch.Tensor, poses: list[torch.Tensor]) -> list[torch.Tensor]:
+    """t_norm, t_fwd, depth min / median / max of one step (see STEP_STATS).
+
+    ``t_fwd`` is half of tz(t -> t-1) - tz(t -> t+1): a camera moving forward sees points come closer
+    in the next frame (tz < 0 towards t+1, > 0 towards t-1), so it is > 0 for forward motion and
+    near 0 when the translation collapses; NaN without two references.
+    """
+    t = torch.stack([p[:, :3] for p in poses])  # (refs, B, 3)
+    t_norm = t.norm(dim=-1).mean()
+    t_fwd = (t[0, :, 2] - t[-1, :, 2]).mean() / 2 if len(poses) >= 2 else t_norm.new_tensor(float("nan"))
+    d = depth.detach().float()
+    return [t_norm, t_fwd, d.min(), d.median(), d.max()]
 
 
 class _Log:

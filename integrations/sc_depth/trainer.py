@@ -45,6 +45,7 @@ from .options import TrainOptions, parse_train
 STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
               "t_norm", "t_fwd", "depth_min", "depth_med", "depth_max")
 LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
+VAL_FIELDS = ["step", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale"]  # val.csv, one row per validation
 
 
 class Trainer:
@@ -226,12 +227,15 @@ class Trainer:
 
     def fit(self) -> Path:
         opts = self.opts
-        log = _Log(self.out / "log.csv", self.rank == 0)
+        log = _Log(self.out / "log.csv", self.rank == 0, LOG_FIELDS)
+        self.val_log = _Log(self.out / "val.csv", self.rank == 0, VAL_FIELDS)
         if opts.resume and (self.out / "last.pt").exists():
             self.load(self.out / "last.pt")
             log.truncate_after(self.step)
+            self.val_log.truncate_after(self.step)
         elif self.rank == 0:
             log.start()
+            self.val_log.start()
         bar = _progress(opts, self.rank, self.step)
         batches = self.batches()
         while self.step < opts.steps:
@@ -295,6 +299,7 @@ class Trainer:
             return
         if bar is not None:
             bar.write(f"step {self.step}: val abs_rel {metrics['abs_rel']:.4f} a1 {metrics['a1']:.4f}")
+        self.val_log.write({"step": self.step, **metrics})
         if metrics["abs_rel"] < self.best:
             self.best = metrics["abs_rel"]
             self.save("best.pt", weights_only=True)
@@ -319,14 +324,14 @@ def _diagnostics(depth: torch.Tensor, poses: list[torch.Tensor]) -> list[torch.T
 
 
 class _Log:
-    """log.csv with one row per step; on resume, rows past the checkpoint are dropped."""
+    """A CSV log (log.csv, val.csv) with a ``step`` column; on resume, rows past the checkpoint are dropped."""
 
-    def __init__(self, path: Path, active: bool) -> None:
-        self.path, self.active = path, active
+    def __init__(self, path: Path, active: bool, fields: list[str]) -> None:
+        self.path, self.active, self.fields = path, active, fields
 
     def start(self) -> None:
         with self.path.open("w", newline="") as f:
-            csv.writer(f).writerow(LOG_FIELDS)
+            csv.writer(f).writerow(self.fields)
 
     def truncate_after(self, step: int) -> None:
         if not self.active:
@@ -338,7 +343,7 @@ class _Log:
 
         def write(f):
             text = io.StringIO()
-            w = csv.DictWriter(text, LOG_FIELDS)
+            w = csv.DictWriter(text, self.fields, extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
             f.write(text.getvalue().encode())
@@ -348,7 +353,7 @@ class _Log:
     def write(self, row: dict) -> None:
         if self.active:
             with self.path.open("a", newline="") as f:
-                csv.DictWriter(f, LOG_FIELDS).writerow({k: row.get(k, "") for k in LOG_FIELDS})
+                csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -76,16 +76,29 @@ def test_augundo_mode_draws_each_frame_independently():
     assert not torch.allclose(m[0], m[1]) and not torch.allclose(m[0], m[2])
 
 
-def test_naive_mode_shares_parameters_over_the_snippet_and_uses_augmented_k():
+def test_naive_mode_shares_geometry_over_the_snippet_and_keeps_colour_out_of_the_loss():
     s = _snippet()
     pipe = augundo.Pipeline([augundo.Rotate((10, 10), p=1.0), augundo.Brightness((0.5, 0.5), p=1.0)])
     v = make_views("naive", s, pipe, torch.Generator().manual_seed(0))
-    out, record = pipe({"image": s.tgt, "intrinsics": s.K}, generator=torch.Generator().manual_seed(0))
-    assert v.depth_in is v.pose_in is v.loss and v.record is None  # nothing is undone
-    assert torch.equal(v.loss.tgt, out["image"])
-    assert torch.equal(v.loss.refs[0], pipe.replay({"image": s.refs[0]}, record)["image"])  # same params
+    geo = augundo.Pipeline([augundo.Rotate((10, 10), p=1.0)])
+    out, record = geo({"image": s.tgt, "intrinsics": s.K}, generator=torch.Generator().manual_seed(0))
+    assert v.depth_in is v.pose_in and v.record is None  # nothing is undone
+    assert torch.equal(v.loss.tgt, out["image"])  # the loss sees the geometric ops only
+    assert torch.equal(v.loss.refs[0], geo.replay({"image": s.refs[0]}, record)["image"])  # same draw
     assert torch.allclose(v.loss.K, out["intrinsics"])  # the augmented (rotated) K, no flip here
     assert not torch.allclose(v.loss.K, s.K)
+    dimmed = geo.replay({"image": s.tgt * 0.5}, record)["image"]  # brightness 0.5 on the network's inputs
+    torch.testing.assert_close(v.depth_in.tgt, dimmed)
+
+
+def test_naive_contrast_uses_one_mean_per_snippet():
+    s = _snippet()
+    s = Snippet(s.tgt * 0.5, [s.tgt * 0.5 + 0.3, s.refs[1]], s.K)  # frames with different means
+    v = make_views("naive", s, augundo.Pipeline([augundo.Contrast((0.5, 0.5), p=1.0)]),
+                   torch.Generator().manual_seed(0))
+    # x' = c x + (1 - c) m: with one m for the snippet, differences between frames scale by c exactly
+    torch.testing.assert_close(v.depth_in.refs[0] - v.depth_in.tgt, 0.5 * (s.refs[0] - s.tgt))
+    assert torch.equal(v.loss.tgt, s.tgt) and torch.equal(v.loss.refs[0], s.refs[0])
 
 
 def test_standard_mode_matrix_is_flip_scale_crop_and_k_keeps_fx_positive():

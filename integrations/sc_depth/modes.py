@@ -9,7 +9,7 @@ mode      depth-net input       pose-net input      loss frames / K
 ========  ====================  ==================  =====================================
 none      original              original            original
 standard  SC-Depth flip+scale   same as depth net   augmented snippet, updated K
-naive     preset, whole snippet same as depth net   augmented snippet, augmented K
+naive     preset, whole snippet same as depth net   geometric ops only, augmented K
 augundo   preset, every frame   original            original (depth undone, masked)
 ========  ====================  ==================  =====================================
 
@@ -116,6 +116,35 @@ def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:
     return Snippet(warped[0], list(warped[1:]), k)
 
 
+def split_pipeline(pipe: augundo.Pipeline) -> tuple[augundo.Pipeline, augundo.Pipeline]:
+    """(geometric ops, every other op) of ``pipe``, each as a pipeline with ``pipe``'s options."""
+    geo = [t for t in pipe.transforms if isinstance(t, augundo.GeometricTransform)]
+    rest = [t for t in pipe.transforms if not isinstance(t, augundo.GeometricTransform)]
+    return (augundo.Pipeline(geo, pipe.image_padding, pipe.scale_depth),
+            augundo.Pipeline(rest, pipe.image_padding, pipe.scale_depth))
+
+
+def _naive_views(snippet: Snippet, pipe: augundo.Pipeline, generator: torch.Generator) -> Views:
+    """Supplement Tables 8-9, "+ Naive Geo Aug": one geometric draw for the whole snippet, nothing undone.
+
+    The geometric ops move every frame and K, and the loss compares those frames. The colour and
+    occlusion ops change only the networks' inputs, as in every standard pipeline: they run on the
+    snippet stacked into one tall image per sample (B, 3, n H, W), so contrast blends with one mean
+    per snippet and each frame gets the same colours, then the geometric draw is replayed on them.
+    """
+    geo, colour = split_pipeline(pipe)
+    n, h = 1 + len(snippet.refs), snippet.tgt.shape[-2]
+    out, record = geo({"image": snippet.tgt, "intrinsics": snippet.K}, generator=generator)
+    refs = [geo.replay({"image": r}, record)["image"] for r in snippet.refs]  # same draw, whole snippet
+    loss = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
+    if not colour.transforms:
+        return Views(loss, loss, loss)
+    tall, _ = colour({"image": torch.cat([snippet.tgt, *snippet.refs], dim=2)}, generator=generator)
+    frames = [geo.replay({"image": f}, record)["image"] for f in tall["image"].split(h, dim=2)]
+    net_in = Snippet(frames[0], frames[1:n], loss.K)
+    return Views(net_in, net_in, loss)
+
+
 def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator, *,
                augment_refs: bool = True) -> Views:
     """Build the networks' and the loss's views of ``snippet`` for ``mode``.
@@ -132,10 +161,7 @@ def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, gener
     if pipe is None:
         raise ValueError(f"mode {mode!r} needs an augundo pipeline")
     if mode == "naive":
-        out, record = pipe({"image": snippet.tgt, "intrinsics": snippet.K}, generator=generator)
-        refs = [pipe.replay({"image": r}, record)["image"] for r in snippet.refs]  # same params, whole snippet
-        aug = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
-        return Views(aug, aug, aug)
+        return _naive_views(snippet, pipe, generator)
     if mode == "augundo":
         if not augment_refs:  # Algorithm 1: only I_t is augmented
             out, record = pipe({"image": snippet.tgt}, generator=generator)

@@ -1,5 +1,7 @@
-# Both targets do all the set-up on a fresh machine: a .venv, torch first (CPU build by default;
-# an unpinned torch pulls a multi-GB CUDA build), then the package with its dev extras.
+# Every target does all the set-up on a fresh machine: a .venv, torch first (CPU build by default;
+# an unpinned torch pulls a multi-GB CUDA build), then the package with its extras: `integrations`
+# (opencv, scikit-image, tqdm, matplotlib) and `dev` (kornia, pytest, ruff). `pip install augundo`
+# alone gives the library with torch and numpy only.
 PYTHON ?= python3
 TORCH ?= torch==2.13.0
 TORCH_INDEX ?=
@@ -8,7 +10,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.augundo-installed
 THREADS ?= 2
 
-.PHONY: setup test test-all demo bench clean
+.PHONY: setup lint test test-all demo bench clean
 
 setup: $(STAMP)
 
@@ -19,7 +21,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint
 	OMP_NUM_THREADS=$(THREADS) $(BIN)/python -m pytest -q
 
 test-all: $(STAMP)

@@ -5,9 +5,9 @@
 from __future__ import annotations
 
 import torch
+from _common import OUT, motorcycle, rgb, save_grid
 
 import augundo
-from _common import OUT, motorcycle, rgb, save_grid
 
 
 def main() -> None:

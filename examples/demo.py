@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 from integrations.sc_depth.evaluate import evaluate  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import train  # noqa: E402
-from integrations.sc_depth.world import render_world  # noqa: E402
+from integrations.world import render_world  # noqa: E402
 
 MODES = ("standard", "augundo")
 VO_LENGTHS = (10, 20, 30, 40, 50)
@@ -71,6 +71,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _odometry_cell(result: dict, key: str) -> str:
+    """Mean of ``key`` over the sequences with odometry metrics; "n/a" where every entry is an error."""
+    values = [o[key] for o in result["odometry"].values() if "error" not in o]
+    return f"{sum(values) / len(values):.2f}" if values else "n/a"
+
+
 def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float) -> str:
     lines = [
         "# Demo: SC-Depth on one short sequence, standard augmentation vs AugUndo", "",
@@ -81,19 +87,22 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
     ]
     for mode, r in results.items():
         d = r["depth"]
-        odo = list(r["odometry"].values())
-        t_rel = sum(o["t_rel"] for o in odo) / len(odo)
-        r_rel = sum(o["r_rel"] for o in odo) / len(odo)
-        lines.append(f"| {mode} | {d['abs_rel']:.4f} | {d['a1']:.4f} | {t_rel:.2f} | {r_rel:.2f} |")
+        lines.append(f"| {mode} | {d['abs_rel']:.4f} | {d['a1']:.4f} | {_odometry_cell(r, 't_rel')} | "
+                     f"{_odometry_cell(r, 'r_rel')} |")
     lines += [
         "", f"VO segment lengths {', '.join(map(str, VO_LENGTHS))} m (the sequences are too short for KITTI's 100-800 m).",
         "", "What this shows: the whole pipeline (render, train with augment + undo, evaluate) on a CPU in minutes. "
         "A few hundred steps are far from convergence, and one seed on one test sequence is not a significant "
         "comparison; see the README for what a full run takes.", "",
     ]
-    for mode in results:
-        lines += [f"## {mode}", "", f"![depth {mode}]({mode}/eval/depth_{next(iter(results[mode]['odometry']))}.png)",
-                  "", f"![trajectory {mode}]({mode}/eval/trajectory_{next(iter(results[mode]['odometry']))}.png)", ""]
+    for mode, r in results.items():
+        lines += [f"## {mode}", ""]
+        for seq, odo in r["odometry"].items():
+            lines += [f"![depth {mode} {seq}]({mode}/eval/depth_{seq}.png)", ""]
+            if "error" in odo:  # no trajectory picture: the sequence has no segment of the VO lengths
+                lines += [f"{seq}: no odometry metrics ({odo['error']})", ""]
+            else:
+                lines += [f"![trajectory {mode} {seq}]({mode}/eval/trajectory_{seq}.png)", ""]
     text = "\n".join(lines)
     (out / "summary.md").write_text(text)
     (out / "summary.json").write_text(json.dumps(results, indent=2, sort_keys=True))

@@ -9,9 +9,9 @@ exactly like a prediction would be), so the undone map must equal the original d
 from __future__ import annotations
 
 import torch
+from _common import OUT, motorcycle, rgb, save_grid
 
 import augundo
-from _common import OUT, motorcycle, rgb, save_grid
 
 
 def main() -> None:

@@ -7,10 +7,10 @@ Any iterable of batches works: dicts, or tuples with ``keys=`` naming their entr
 from __future__ import annotations
 
 import torch
+from _common import motorcycle
 from torch.utils.data import DataLoader, Dataset
 
 import augundo
-from _common import motorcycle
 
 
 class Crops(Dataset):

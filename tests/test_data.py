@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from integrations.sc_depth import data, world
+from integrations.world import layout as data
 
 KITTI_SCENES = ["2011_09_26_drive_0001_sync_02", "2011_09_26_drive_0001_sync_03"]
 KITTI_SHAPE = (96, 320)  # stored frame size of the hand-made folder
@@ -37,10 +37,9 @@ def kitti(tmp_path_factory) -> Path:
     return root
 
 
-@pytest.fixture(scope="session")
-def synth(tmp_path_factory) -> Path:
-    return world.render_world(tmp_path_factory.mktemp("synth") / "w", sequences=1, frames=5, size=(64, 224),
-                              seed=1, moving_objects=1, progress=False)
+@pytest.fixture
+def synth(tiny_world: Path) -> Path:
+    return tiny_world  # tests/conftest.py: 3 sequences of 12 frames at 64x224
 
 
 def test_read_split_and_sequence_on_kitti_layout(kitti: Path) -> None:
@@ -77,21 +76,21 @@ def test_triplets_on_kitti_layout(kitti: Path) -> None:
 
 def test_reader_on_the_synthetic_world(synth: Path) -> None:
     seq = data.read_sequence(synth / "seq_00")
-    assert len(seq) == 5 and seq.poses.shape == (5, 4, 4) and len(seq.depth) == 5
+    assert len(seq) == 12 and seq.poses.shape == (12, 4, 4) and len(seq.depth) == 12
     assert np.allclose(seq.poses[0], np.eye(4), atol=1e-9)
     ds = data.TripletDataset(synth, "train", size=(64, 224), with_depth=True)
-    assert len(ds) == 3
+    assert len(ds) == 10
     item = ds[0]
     assert item["depth"].shape == (1, 64, 224)
     assert torch.equal(item["depth"][0], torch.from_numpy(np.load(synth / "seq_00" / "000001.npy")))
-    half = data.TripletDataset(synth, "test", size=(32, 128), with_depth=True, max_frames=4)
+    half = data.TripletDataset(synth, "train", size=(32, 128), with_depth=True, max_frames=4)
     assert len(half) == 2
     depth = half[0]["depth"][0].numpy()
     full = np.load(synth / "seq_00" / "000001.npy")
     assert np.isin(depth, full).all()  # nearest neighbour: only stored depths, never blends
     assert np.allclose(half[0]["intrinsics"].numpy()[:2], (seq.K[:2] * [[128 / 224], [32 / 64]]).astype(np.float32))
     frames = data.FrameDataset(synth / "seq_00", size=(64, 224))
-    assert len(frames) == 5
+    assert len(frames) == 12
     f = frames[4]
     assert f["image"].shape == (3, 64, 224) and f["depth"].shape == (1, 64, 224) and f["index"] == 4
     assert torch.allclose(f["pose"], torch.from_numpy(seq.poses[4]).float())
@@ -137,5 +136,5 @@ def test_reader_errors_name_the_culprit(kitti: Path, tmp_path: Path) -> None:
         data.read_sequence(scene)
     (scene / "poses.txt").unlink()
     (tmp_path / "train.txt").write_text("scene\nmissing_scene\n")
-    with pytest.raises(FileNotFoundError, match="missing_scene"):
+    with pytest.raises(ValueError, match="train.txt lists .missing_scene."):
         data.TripletDataset(tmp_path, size=(32, 32))

@@ -1,4 +1,4 @@
-"""Tests of integrations.sc_depth.geometry: pose_vec2mat / euler2mat and inverse_warp (SC-Depth's inverse_warp2)."""
+"""Tests of integrations.sc_depth.model.geometry: pose_vec2mat / euler2mat and inverse_warp (SC-Depth's inverse_warp2)."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from integrations.sc_depth.geometry import euler2mat, inverse_warp, pixel2cam, pose_vec2mat
+from integrations.sc_depth.model.geometry import euler2mat, inverse_warp, pixel2cam, pose_vec2mat
 
 H, W = 32, 96
 FX, FY, CX, CY = 80.0, 78.0, 47.3, 15.6

@@ -1,4 +1,4 @@
-"""Tests of integrations.sc_depth.losses: SSIM, the photometric / geometry / smoothness terms, masks."""
+"""Tests of integrations.sc_depth.model.losses: SSIM, the photometric / geometry / smoothness terms, masks."""
 from __future__ import annotations
 
 import math
@@ -7,10 +7,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from integrations.sc_depth.losses import (
-    SSIM, LossWeights, mean_on_mask, pairwise_loss, photo_and_geometry_loss, smooth_loss, ssim, total_loss,
+from integrations.sc_depth.model.losses import (
+    SSIM,
+    LossWeights,
+    mean_on_mask,
+    pairwise_loss,
+    photo_and_geometry_loss,
+    smooth_loss,
+    ssim,
+    total_loss,
 )
-from integrations.sc_depth.networks import normalize_image
+from integrations.sc_depth.model.networks import normalize_image
 
 B, H, W = 2, 64, 96
 FX, FY, CX, CY = 70.0, 70.0, 47.5, 31.5
@@ -156,7 +163,7 @@ def test_loss_is_the_sum_of_four_pairwise_terms():
 
 def test_pairwise_loss_matches_the_released_formula():
     """Rebuild compute_pairwise_loss from inverse_warp outputs by hand."""
-    from integrations.sc_depth.geometry import inverse_warp
+    from integrations.sc_depth.model.geometry import inverse_warp
     tgt, ref, tgt_d, ref_d, pose, _ = smooth_plane_scene()
     tgt, ref = normalize_image(tgt), normalize_image(ref)
     ref_d = ref_d * (1 + 0.1 * torch.rand(ref_d.shape, generator=torch.Generator().manual_seed(6)))

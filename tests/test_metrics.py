@@ -23,7 +23,6 @@ from integrations.sc_depth.metrics import (
 )
 
 
-
 # ----------------------------------------------------------------------------------------------- helpers
 def rot(axis: str, deg: float) -> np.ndarray:
     c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))

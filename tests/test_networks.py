@@ -1,15 +1,19 @@
-"""Tests of integrations.sc_depth.networks / resnet: torchvision key parity, pretrained loading, outputs."""
+"""Tests of integrations.sc_depth.model.networks / resnet: torchvision key parity, pretrained loading, outputs."""
 from __future__ import annotations
 
 import pytest
 import torch
 
-from integrations.sc_depth.losses import total_loss
-from integrations.sc_depth.networks import (
-    DispResNet, PoseResNet, ResNetEncoder, load_pretrained, normalize_image, resnet18, resnet50,
+from integrations.sc_depth.model.losses import total_loss
+from integrations.sc_depth.model.networks import (
+    DispResNet,
+    PoseResNet,
+    ResNetEncoder,
+    load_pretrained,
+    normalize_image,
+    resnet18,
+    resnet50,
 )
-
-
 
 # ---------------------------------------------------------------- torchvision parity
 

@@ -11,22 +11,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import make_batch
 
 import augundo
 from integrations.sc_depth import evaluate as ev
+from integrations.sc_depth.cli import main as train_main
 from integrations.sc_depth.modes import Snippet, make_views, sc_depth_standard_matrix
 from integrations.sc_depth.options import TrainOptions, parse_train
-from integrations.sc_depth.trainer import Trainer, main as train_main, train
-from integrations.sc_depth.world import render_world
+from integrations.sc_depth.trainer import Trainer, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 96)
 
 
-@pytest.fixture(scope="session")
-def world(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("trainer") / "world"
-    return render_world(out, sequences=3, frames=12, size=SIZE, seed=5, moving_objects=1, progress=False)
+@pytest.fixture
+def world(tiny_world: Path) -> Path:
+    return tiny_world  # tests/conftest.py: 3 sequences of 12 frames at 64x224, trained here at 64x96
 
 
 def opts(world: Path, out: Path, **kw) -> TrainOptions:
@@ -45,9 +45,7 @@ def read_log(run: Path) -> list[dict]:
 
 
 def _snippet(b: int = 2) -> Snippet:
-    g = torch.Generator().manual_seed(0)
-    k = torch.tensor([[50.0, 0, 47.5], [0, 50.0, 31.5], [0, 0, 1]]).repeat(b, 1, 1)
-    return Snippet(torch.rand(b, 3, *SIZE, generator=g), [torch.rand(b, 3, *SIZE, generator=g) for _ in range(2)], k)
+    return Snippet.from_batch(make_batch(b, SIZE), torch.device("cpu"))
 
 
 def test_none_mode_is_identity():

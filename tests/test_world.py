@@ -9,26 +9,31 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import TINY_WORLD
 
-from integrations.sc_depth import world, world_build, world_render, world_scene
+from integrations.world import build as world_build
+from integrations.world import dataset as world
+from integrations.world import render as world_render
+from integrations.world import scene as world_scene
 
-SMALL = (64, 224)
+SMALL = TINY_WORLD["size"]
+N = TINY_WORLD["frames"]
 
 
 def files_of(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-@pytest.fixture(scope="session")
-def world3(tmp_path_factory) -> Path:
-    """3 sequences (train, val, test) of 6 frames with 2 moving cars each."""
-    return world.render_world(tmp_path_factory.mktemp("w3") / "world", sequences=3, frames=6, size=SMALL,
-                              seed=0, moving_objects=2, progress=False)
+@pytest.fixture
+def world3(tiny_world: Path) -> Path:
+    """The shared tiny world (tests/conftest.py): 3 sequences (train, val, test) of 12 frames."""
+    return tiny_world
 
 
 @pytest.fixture(scope="session")
 def static_world(tmp_path_factory) -> Path:
-    """One sequence of 8 frames at 128x416 without moving objects (for the geometry checks)."""
+    """One sequence of 8 frames at 128x416 without moving objects: the geometry checks reproject
+    pixels between frames and need a fully static scene at a size where sub-pixel errors show."""
     return world.render_world(tmp_path_factory.mktemp("ws") / "world", sequences=1, frames=8, size=(128, 416),
                               seed=3, moving_objects=0, progress=False)
 
@@ -42,7 +47,7 @@ def test_every_file_exists_and_parses(world3: Path) -> None:
     for name in names:
         seq = world3 / name
         jpgs, npys = sorted(seq.glob("*.jpg")), sorted(seq.glob("*.npy"))
-        assert [p.stem for p in jpgs] == [f"{i:06d}" for i in range(6)] == [p.stem for p in npys]
+        assert [p.stem for p in jpgs] == [f"{i:06d}" for i in range(N)] == [p.stem for p in npys]
         for jpg, npy in zip(jpgs, npys):
             image = cv2.imread(str(jpg))
             depth = np.load(npy)
@@ -53,8 +58,8 @@ def test_every_file_exists_and_parses(world3: Path) -> None:
         assert K[0, 0] == pytest.approx(0.58 * SMALL[1], rel=0.02) and K[0, 2] == pytest.approx(SMALL[1] / 2, rel=0.05)
         assert K[1, 2] == pytest.approx(SMALL[0] / 2, rel=0.1)
         rows = np.loadtxt(seq / "poses.txt")
-        assert rows.shape == (6, 12)
-        poses = rows.reshape(6, 3, 4)
+        assert rows.shape == (N, 12)
+        poses = rows.reshape(N, 3, 4)
         assert np.allclose(poses[0], np.eye(4)[:3], atol=1e-9)  # KITTI: the first pose is the identity
         for P in poses:
             assert np.allclose(P[:, :3] @ P[:, :3].T, np.eye(3), atol=1e-9)
@@ -64,8 +69,8 @@ def test_every_file_exists_and_parses(world3: Path) -> None:
     assert (world3 / "val.txt").read_text() == "seq_01\n"
     assert (world3 / "test.txt").read_text() == "seq_02\n"
     meta = json.loads((world3 / "world.json").read_text())
-    assert meta["args"] == {"sequences": 3, "frames": 6, "size": list(SMALL), "seed": 0, "moving_objects": 2}
-    assert meta["sequences"]["seq_02"]["entropy"] == [0, 2]
+    assert meta["args"] == {**TINY_WORLD, "size": list(SMALL)}
+    assert meta["sequences"]["seq_02"]["entropy"] == [TINY_WORLD["seed"], 2]
 
 
 def test_split_rule() -> None:

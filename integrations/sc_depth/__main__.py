@@ -10,8 +10,8 @@ import importlib
 import sys
 
 COMMANDS = {
-    "synth": ("integrations.sc_depth.world", "render the embedded synthetic driving world"),
-    "train": ("integrations.sc_depth.trainer", "train SC-Depth (none|standard|naive|augundo)"),
+    "synth": ("integrations.world.dataset", "render the embedded synthetic driving world (= python -m integrations.world)"),
+    "train": ("integrations.sc_depth.cli", "train SC-Depth (none|standard|naive|augundo)"),
     "eval": ("integrations.sc_depth.evaluate", "evaluate depth and visual odometry of a run"),
 }
 

@@ -1,7 +1,11 @@
 """Evaluate a run: depth on the test sequences and visual odometry by chaining the pose network.
 
 ``python -m integrations.sc_depth eval --data DIR --checkpoint RUN --out EVAL [--sequences a,b]
-[--vo-lengths 10,20,...] [--garg-crop] [--device cpu|cuda]``
+[--vo-lengths 10,20,...] [--align scale|7dof] [--garg-crop] [--device cpu|cuda]``
+
+``--align``: how the predicted trajectory meets the ground truth before the odometry errors:
+``scale`` (one least-squares scale, the SC-Depth paper's protocol; default) or ``7dof`` (Umeyama
+rotation, translation and scale, as the release's VO evaluation script does).
 
 Writes ``EVAL/metrics.json`` = ``{"depth": {...}, "odometry": {"<seq>": {...}}}``, the predicted
 trajectory of each sequence in KITTI format (``EVAL/<seq>.txt``, readable by evo), and pictures:
@@ -20,14 +24,16 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
+from ..args import csv_arg, int_list_arg, size_arg
+from ..world.layout import FrameDataset, read_split
 from . import plots
-from .data import FrameDataset, read_split
-from .geometry import pose_vec2mat
+from .model.geometry import pose_vec2mat
 from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
-from .networks import DispResNet, PoseResNet
-from .options import parse_size
+from .model.networks import DispResNet, PoseResNet
+from .runfiles import read_checkpoint
 
 DEFAULT_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
+ALIGNS = ("scale", "7dof")
 
 
 def find_checkpoint(path: str | Path) -> Path:
@@ -42,7 +48,7 @@ def find_checkpoint(path: str | Path) -> Path:
 
 
 def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseResNet, dict]:
-    ckpt = torch.load(path, map_location=device, weights_only=False)
+    ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
     opts = ckpt.get("options", {})
     depth_net = DispResNet(int(opts.get("num_layers", 18))).to(device)
     pose_net = PoseResNet(18).to(device)
@@ -84,14 +90,15 @@ def to_size(x: np.ndarray, size: tuple[int, int], image: bool = False) -> np.nda
     return (1.0 / disp[:, 0]).numpy()
 
 
-def _odometry(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...]) -> dict:
+def _odometry(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],
+              align: str = "scale") -> dict:
     """KITTI VO metrics of one sequence and its trajectory picture; an error entry if no segment fits."""
     try:
-        m = odometry_metrics(gt, poses, lengths=lengths, step=10, align="scale")
+        m = odometry_metrics(gt, poses, lengths=lengths, step=10, align=align)
     except ValueError as e:
         print(f"warning: {name}: no odometry metrics: {e}", file=sys.stderr)
         return {"error": str(e)}
-    aligned, scale = align_trajectory(gt, poses, align="scale")
+    aligned, scale = align_trajectory(gt, poses, align=align)
     plots.plot_trajectories(out / f"trajectory_{name}.png", gt, aligned,
                             f"{name}: t_rel {m['t_rel']:.1f}%, r_rel {m['r_rel']:.1f} deg/100m (pred x{scale:.3g})")
     return m
@@ -113,8 +120,10 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
 
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, size: tuple[int, int] | None = None,
-             garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4) -> dict:
-    """Evaluate and write EVAL/; returns the metrics dict."""
+             garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4, align: str = "scale") -> dict:
+    """Evaluate and write EVAL/; returns the metrics dict (``align``: see the module doc)."""
+    if align not in ALIGNS:
+        raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
     dev = torch.device(device)
     depth_net, pose_net, opts = load_networks(find_checkpoint(checkpoint), dev)
     size = tuple(size or opts.get("size") or (128, 416))
@@ -137,27 +146,38 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
             plots.plot_depth_comparison(out / f"depth_{name}.png", list(images.transpose(0, 2, 3, 1)),
                                         gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
         if seq.poses is not None:
-            odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths)
+            odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths, align)
     result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry}
     (out / "metrics.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     return result
 
 
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m integrations.sc_depth eval", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", required=True, metavar="DIR", help="SC-Depth-prepared folder (required)")
+    p.add_argument("--checkpoint", required=True, metavar="RUN",
+                   help="run folder (best.pt, else last.pt) or a .pt file (required)")
+    p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
+                   "(required)")
+    p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
+                   help="sequences to evaluate; None: the names in test.txt")
+    p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
+                   help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    p.add_argument("--align", choices=ALIGNS, default="scale",
+                   help="trajectory alignment before the odometry errors (the release's VO script: 7dof)")
+    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="input size; None: the run's training size")
+    p.add_argument("--garg-crop", action="store_true", help="evaluate depth inside the Garg crop")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="device")
+    return p
+
+
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="python -m integrations.sc_depth eval", description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True)
-    p.add_argument("--checkpoint", required=True, help="run folder (best.pt, else last.pt) or a .pt file")
-    p.add_argument("--out", required=True)
-    p.add_argument("--sequences", type=lambda s: [t for t in s.split(",") if t], default=None,
-                   help="default: the names in test.txt")
-    p.add_argument("--vo-lengths", type=lambda s: tuple(int(t) for t in s.split(",") if t), default=DEFAULT_LENGTHS,
-                   help="KITTI segment lengths in metres (default 100,...,800; short sequences need shorter)")
-    p.add_argument("--size", type=parse_size, default=None, help="default: the run's training size")
-    p.add_argument("--garg-crop", action="store_true")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p = build_parser()
     a = p.parse_args(argv)
     try:
-        result = evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.size, a.garg_crop, a.device)
+        result = evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.size, a.garg_crop, a.device,
+                          align=a.align)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -38,8 +38,8 @@ __all__ = [
     "write_kitti_poses",
     "chain_relative_poses",
     "relative_poses",
-    "plot_trajectories",
-    "plot_depth_comparison",
+    "plot_trajectories",  # noqa: F822 - lazy, from .plots (module __getattr__)
+    "plot_depth_comparison",  # noqa: F822 - lazy, from .plots
 ]
 
 #: Garg/Eigen crop as fractions (top, bottom, left, right) of (H, H, W, W); rows [top, bottom), cols [left, right).
@@ -51,9 +51,9 @@ _ALIGNS = ("scale", "7dof", "6dof", "none")
 # ----------------------------------------------------------------------------------------------- depth
 def _garg_mask(h: int, w: int) -> np.ndarray:
     """Boolean (h, w) mask of the Garg/Eigen crop, integer bounds truncated as in Monodepth2."""
-    t, b, l, r = (int(f * s) for f, s in zip(GARG_CROP, (h, h, w, w)))
+    top, bottom, left, right = (int(f * s) for f, s in zip(GARG_CROP, (h, h, w, w)))
     mask = np.zeros((h, w), dtype=bool)
-    mask[t:b, l:r] = True
+    mask[top:bottom, left:right] = True
     return mask
 
 

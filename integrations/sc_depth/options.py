@@ -1,69 +1,99 @@
-"""Every training option in one place; saved as ``RUN/config.json`` next to each run."""
+"""Every training option in one place; saved as ``RUN/config.json`` next to each run.
+
+Each field of :class:`TrainOptions` carries, beside its default, its help text, its range check
+and whether it may change on ``--resume`` (:func:`option`). The argparse parser is built from the
+fields, so a flag, its default and its check are written once. ``--config FILE`` reads a run's
+``config.json`` as defaults (as sc_depth_pl's config files do); flags given on the command line win.
+"""
 from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any, Callable
+
+from ..args import csv_arg, size_arg, yes_no_arg
+
+__all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "parse_size", "resumable_options",
+           "read_config"]
 
 AUG_MODES = ("none", "standard", "naive", "augundo")
+parse_size = size_arg  # ``type=`` for ``--size HxW`` (argparse reports its message); kept for old imports
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``"HxW"`` -> (H, W), both positive multiples of 32 (the ResNet's stride)."""
-    try:
-        h, w = (int(v) for v in str(text).lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size must look like 128x416, got {text!r}") from None
-    if h <= 0 or w <= 0 or h % 32 or w % 32:
-        raise argparse.ArgumentTypeError(f"--size {h}x{w}: both sides must be positive multiples of 32")
-    return h, w
+def option(default: Any = None, help: str = "", *, factory: Callable[[], Any] | None = None,
+           type: Callable[[str], Any] | None = None, choices: tuple | None = None, metavar: str | None = None,
+           low: float | None = None, high: float | None = None, above: float | None = None, resumable: bool = False,
+           flag: str | None = None, action: str | None = None, shown: str | None = None) -> Any:
+    """A dataclass field with its command-line description.
 
-
-def _yes_no(text: str) -> bool:
-    value = str(text).strip().lower()
-    if value not in ("yes", "no"):
-        raise argparse.ArgumentTypeError(f"expected yes or no, got {text!r}")
-    return value == "yes"
-
-
-def _csv(text: str) -> list[str]:
-    return [t.strip() for t in text.split(",") if t.strip()]
+    Args:
+        default: the default (or ``factory`` for a mutable one).
+        help: the help text (``--help`` appends the default).
+        type, choices, metavar, action: as in ``argparse.add_argument``.
+        low, high: inclusive range check, reported as ``--flag must be >= low, got v``.
+        above: exclusive lower bound (``--flag must be > above``).
+        resumable: may differ from the checkpoint's value on ``--resume``.
+        flag: the flag when it is not ``--field-name`` (e.g. ``--no-progress``).
+        shown: how ``--help`` shows the default, when not the value itself.
+    """
+    meta = dict(help=help, type=type, choices=choices, metavar=metavar, low=low, high=high, above=above,
+                resumable=resumable, flag=flag, action=action, shown=shown)
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 @dataclass
 class TrainOptions:
     """Options of ``python -m integrations.sc_depth train`` (defaults: SC-Depth v1's release)."""
 
-    data: str = ""
-    out: str = ""
-    aug: str = "augundo"
-    preset: str = "kitti-mono"
-    disable: list[str] = field(default_factory=list)
-    augment_refs: bool = True
-    steps: int = 1000
-    batch_size: int = 4
-    size: tuple[int, int] = (128, 416)
-    seed: int = 0
-    train_sequences: list[str] | None = None
-    max_frames: int | None = None
-    checkpoint_every: int = 100
-    val_every: int = 100
-    val_frames: int = 32
-    resume: bool = False
-    device: str = "cpu"
-    lr: float = 1e-4
-    num_layers: int = 18
-    pretrained: str | None = None
-    photo_weight: float = 1.0
-    smooth_weight: float = 0.1
-    geometry_weight: float = 0.5
-    num_scales: int = 1
-    align_corners: bool = False
-    min_valid: int = 10000
-    workers: int = 0
-    max_bad_steps: int = 5
-    progress: bool = True
+    data: str = option("", "SC-Depth-prepared folder (synthetic world or KITTI)", shown="required", metavar="DIR")
+    out: str = option("", "run folder (config.json, log.csv, val.csv, last.pt, best.pt)", shown="required",
+                      metavar="RUN")
+    aug: str = option("augundo", "augmentation mode", choices=AUG_MODES)
+    preset: str = option("kitti-mono", "augundo preset for naive/augundo")
+    disable: list[str] = option(help="paper codes to disable, e.g. ROT,TRN", factory=list, type=csv_arg,
+                                metavar="CODES")
+    augment_refs: bool = option(True, "augundo: augment the reference frames' depth-net inputs too (yes), or only "
+                                "the target's as in AugUndo's Algorithm 1 (no)", type=yes_no_arg, metavar="yes|no")
+    steps: int = option(1000, "total optimisation steps", low=1, resumable=True)
+    batch_size: int = option(4, "snippets per step (per process under torchrun)", low=1)
+    size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32", type=size_arg, metavar="HxW")
+    seed: int = option(0, "seed of the initialisation, the batch order and the augmentations")
+    train_sequences: list[str] | None = option(None, "sequences to train on", type=csv_arg, metavar="A,B",
+                                               shown="the names in train.txt")
+    max_frames: int | None = option(None, "keep the first N frames of each sequence", low=3, metavar="N",
+                                    shown="all")
+    checkpoint_every: int = option(100, "write last.pt every N steps (and at the end)", low=1, resumable=True)
+    val_every: int = option(100, "validate on val (with ground truth) every N steps; 0: never", low=0,
+                            resumable=True)
+    val_frames: int = option(32, "at most this many validation frames", low=1, resumable=True)
+    resume: bool = option(False, "continue exactly where RUN/last.pt left off", action="store_true", resumable=True)
+    device: str = option("cpu", "device", choices=("cpu", "cuda"), resumable=True)
+    lr: float = option(1e-4, "Adam learning rate", above=0.0)
+    num_layers: int = option(18, "depth encoder ResNet depth (the pose net is a ResNet18, as released)",
+                             type=int, choices=(18, 50))
+    pretrained: str | None = option(None, "local torchvision ImageNet ResNet state_dict for the depth encoder "
+                                    "(and the pose net with --num-layers 18)", metavar="PATH")
+    pose_pretrained: str | None = option(None, "ImageNet ResNet18 state_dict for the pose net (needed with "
+                                         "--pretrained and --num-layers 50)", metavar="PATH",
+                                         shown="--pretrained with --num-layers 18")
+    photo_weight: float = option(1.0, "alpha of Eq. 3.8 (photometric)")
+    smooth_weight: float = option(0.1, "beta of Eq. 3.8 (smoothness)")
+    geometry_weight: float = option(0.5, "gamma of Eq. 3.8 (geometry consistency)")
+    num_scales: int = option(1, "depth scales in the loss (release: 1)", low=1, high=4)
+    align_corners: bool = option(False, "fix inverse_warp's half-pixel quirk", action="store_true")
+    min_valid: int = option(10000, "mean_on_mask threshold: fewer valid pixels give a zero term (release: 10000)",
+                            low=0)
+    stacked_depth: bool = option(False, "one depth-network call over the stacked target and reference frames "
+                                 "(BatchNorm statistics then differ from the release's per-frame calls)",
+                                 action="store_true")
+    workers: int = option(0, "DataLoader workers", low=0, resumable=True)
+    max_bad_steps: int = option(5, "stop after this many non-finite losses in a row", low=1, resumable=True)
+    progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,
+                            shown="a progress bar")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=True)
@@ -71,72 +101,107 @@ class TrainOptions:
     def save(self, path: Path) -> None:
         path.write_text(self.to_json() + "\n")
 
+    @property
+    def pose_weights(self) -> str | None:
+        """The pose net's ImageNet file: ``--pose-pretrained``, else ``--pretrained`` for a ResNet18 depth net."""
+        if self.pose_pretrained is not None:
+            return self.pose_pretrained
+        return self.pretrained if self.num_layers == 18 else None
 
-def build_parser() -> argparse.ArgumentParser:
-    d = TrainOptions()
+
+def resumable_options() -> frozenset[str]:
+    """Names of the options that may change on ``--resume``; every other one must match the checkpoint."""
+    return frozenset(f.name for f in fields(TrainOptions) if f.metadata.get("resumable"))
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _shown(value: Any, meta: dict) -> str:
+    """A default as a user would type it: 128x416, yes/no, a,b, none."""
+    if meta.get("shown") and value in (None, "", True) or (meta.get("shown") and meta.get("action") == "store_false"):
+        return meta["shown"]
+    if meta.get("type") is yes_no_arg:
+        return "yes" if value else "no"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, tuple) and len(value) == 2 and meta.get("type") is size_arg:
+        return f"{value[0]}x{value[1]}"
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value)) or "none"
+    return "none" if value is None or value == "" else str(value)
+
+
+def read_config(path: str | Path) -> dict:
+    """A run's ``config.json`` as a dict of known options; ValueError naming the file if it is damaged."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{p}: no such config file") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{p}: not a JSON config file ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: a config file must hold a JSON object of options, got {type(data).__name__}")
+    known = {f.name for f in fields(TrainOptions)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{p}: unknown options {', '.join(unknown)}")
+    if "size" in data:
+        data["size"] = tuple(data["size"])
+    return data
+
+
+def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
+    """The ``train`` parser, one flag per :class:`TrainOptions` field; ``defaults`` override the fields'."""
+    defaults = defaults or {}
     p = argparse.ArgumentParser(prog="python -m integrations.sc_depth train",
                                 description="Train SC-Depth v1 with none|standard|naive|augundo augmentation.")
-    p.add_argument("--data", required=True, help="SC-Depth-prepared folder (synthetic world or KITTI)")
-    p.add_argument("--out", required=True, help="run folder (config.json, log.csv, last.pt, best.pt)")
-    p.add_argument("--aug", choices=AUG_MODES, default=d.aug)
-    p.add_argument("--preset", default=d.preset, help="augundo preset for naive/augundo (default kitti-mono)")
-    p.add_argument("--disable", type=_csv, default=[], metavar="CODES", help="paper codes to disable, e.g. ROT,TRN")
-    p.add_argument("--augment-refs", type=_yes_no, default=d.augment_refs, metavar="yes|no",
-                   help="augundo: augment the reference frames' depth-net inputs too (yes) or only the target's "
-                        "(no, AugUndo's Algorithm 1)")
-    p.add_argument("--steps", type=int, default=d.steps, help="total optimisation steps")
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--size", type=parse_size, default=d.size, metavar="HxW")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--train-sequences", type=_csv, default=None, metavar="A,B", help="override train.txt")
-    p.add_argument("--max-frames", type=int, default=None, help="keep the first N frames of each sequence")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
-    p.add_argument("--val-every", type=int, default=d.val_every, help="validate on val (with GT) every N steps; 0: never")
-    p.add_argument("--val-frames", type=int, default=d.val_frames, help="at most this many val frames")
-    p.add_argument("--resume", action="store_true", help="continue exactly where RUN/last.pt left off")
-    p.add_argument("--device", choices=("cpu", "cuda"), default=d.device)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--num-layers", type=int, choices=(18, 50), default=d.num_layers)
-    p.add_argument("--pretrained", default=None, metavar="PATH", help="local torchvision ImageNet ResNet state_dict")
-    p.add_argument("--photo-weight", type=float, default=d.photo_weight)
-    p.add_argument("--smooth-weight", type=float, default=d.smooth_weight)
-    p.add_argument("--geometry-weight", type=float, default=d.geometry_weight)
-    p.add_argument("--num-scales", type=int, default=d.num_scales, help="depth scales in the loss (release: 1)")
-    p.add_argument("--align-corners", action="store_true", help="fix inverse_warp's half-pixel quirk")
-    p.add_argument("--min-valid", type=int, default=d.min_valid,
-                   help="mean_on_mask threshold: fewer valid pixels give a zero term (release: 10000)")
-    p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
-    p.add_argument("--max-bad-steps", type=int, default=d.max_bad_steps,
-                   help="stop after this many non-finite losses in a row")
-    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="a run's config.json whose options become the defaults; flags given here win (default: none)")
+    for f in fields(TrainOptions):
+        m = f.metadata
+        default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
+        kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} (default: {_shown(default, m)})")
+        if m["action"]:
+            kw["action"] = m["action"]
+        else:
+            kw["type"] = m["type"] or (type(f.default) if f.default not in (None, MISSING) else str)
+            if m["choices"]:
+                kw["choices"] = m["choices"]
+            if m["metavar"]:
+                kw["metavar"] = m["metavar"]
+        if f.name == "max_frames":
+            kw["type"] = int
+        p.add_argument(m["flag"] or _flag(f.name), **kw)
     return p
 
 
-def parse_train(argv: list[str]) -> TrainOptions:
-    """Parse and validate; argparse exits with status 2 and a message on bad flags."""
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    opts = TrainOptions(**vars(ns))
+def check_options(opts: TrainOptions) -> list[str]:
+    """Every problem with ``opts`` (ranges from the fields, then the checks that read files)."""
     problems = []
-    if opts.steps < 1:
-        problems.append("--steps must be >= 1")
-    if opts.batch_size < 1:
-        problems.append("--batch-size must be >= 1")
-    if opts.checkpoint_every < 1:
-        problems.append("--checkpoint-every must be >= 1")
-    for flag, value, low in (("--num-scales", opts.num_scales, 1), ("--val-frames", opts.val_frames, 1),
-                             ("--max-bad-steps", opts.max_bad_steps, 1), ("--workers", opts.workers, 0),
-                             ("--min-valid", opts.min_valid, 0), ("--val-every", opts.val_every, 0)):
-        if value < low:
-            problems.append(f"{flag} must be >= {low}, got {value}")
-    if opts.num_scales > 4:
-        problems.append(f"--num-scales must be <= 4 (the decoder's scales), got {opts.num_scales}")
-    if not opts.lr > 0:
-        problems.append(f"--lr must be > 0, got {opts.lr}")
-    if opts.max_frames is not None and opts.max_frames < 3:
-        problems.append("--max-frames must be >= 3 (a triplet needs 3 frames)")
-    if opts.pretrained is not None and not Path(opts.pretrained).is_file():
-        problems.append(f"--pretrained {opts.pretrained}: no such file")
+    for f in fields(TrainOptions):
+        v, m = getattr(opts, f.name), f.metadata
+        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        flag = m["flag"] or _flag(f.name)
+        if m["low"] is not None and v < m["low"]:
+            problems.append(f"{flag} must be >= {m['low']}, got {v}")
+        if m["high"] is not None and v > m["high"]:
+            problems.append(f"{flag} must be <= {m['high']}, got {v}")
+        if m["above"] is not None and not v > m["above"]:
+            problems.append(f"{flag} must be > {m['above']}, got {v}")
+    if not opts.data:
+        problems.append("--data is required (or a --config that names it)")
+    if not opts.out:
+        problems.append("--out is required")
+    for flag, path in (("--pretrained", opts.pretrained), ("--pose-pretrained", opts.pose_pretrained)):
+        if path is not None and not Path(path).is_file():
+            problems.append(f"{flag} {path}: no such file")
+    if opts.pretrained is not None and opts.num_layers != 18 and opts.pose_pretrained is None:
+        problems.append("--pretrained with --num-layers 50: the pose net is a ResNet18 (as released) and needs "
+                        "ImageNet ResNet18 weights too; pass --pose-pretrained PATH")
     if opts.aug in ("naive", "augundo"):
         import augundo
 
@@ -144,6 +209,26 @@ def parse_train(argv: list[str]) -> TrainOptions:
             augundo.preset(opts.preset, disable=opts.disable)
         except ValueError as e:
             problems.append(f"--preset/--disable: {e}")
+    return problems
+
+
+def parse_train(argv: list[str]) -> TrainOptions:
+    """Parse and validate; argparse exits with status 2 and a message on bad flags or a bad --config."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(argv)
+    defaults = {}
+    if known.config:
+        try:
+            defaults = read_config(known.config)
+        except (FileNotFoundError, ValueError) as e:
+            build_parser().error(f"--config: {e}")
+        defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}  # a new run of the same setup
+    parser = build_parser(defaults)
+    ns = vars(parser.parse_args(argv))
+    ns.pop("config")
+    opts = TrainOptions(**ns)
+    problems = check_options(opts)
     if problems:
         parser.error("; ".join(problems))
     return opts

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import world_scene as ws
-from . import world_textures as tx
-from .world_build import BRIGHT, Scene
+from . import scene as ws
+from . import textures as tx
+from .build import BRIGHT, Scene
 
 GROUND, SKY = -1, -2
 # Local normals of faces 0..5 (+x, -x, +y, -y, +z, -z).

@@ -1,6 +1,6 @@
 """Child process of ``world.render_world`` when it renders sequences in parallel.
 
-``python -m integrations.sc_depth.world_worker SPEC`` with SPEC a JSON object
+``python -m integrations.world.worker SPEC`` with SPEC a JSON object
 ``{"jobs": [[name, entropy], ...], "tmp": folder, "frames": M, "size": [H, W], "moving_objects": K}``
 renders each job into ``tmp/name`` and prints one line per finished frame (the parent's progress
 bar); a failure prints its traceback on stderr and exits with status 1.
@@ -22,7 +22,7 @@ class _LinePerFrame:
 
 def main(argv: list[str]) -> int:
     """Render the jobs of the JSON spec ``argv[0]``; returns the exit status."""
-    from .world import render_sequence
+    from .dataset import render_sequence
 
     spec = json.loads(argv[0])
     cv2.setNumThreads(1)  # one core per worker

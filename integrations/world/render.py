@@ -6,7 +6,7 @@ the exact pixel centres, so the written depth is exact (not an average across an
 is anti-aliased with 2x2 coverage samples (at u +- 1/4, v +- 1/4), see ``FrameRenderer``.
 Intersections are tested only inside each cuboid's projected bounding rectangle (after clipping
 the cuboid to the near plane), so the cost is about the sum of the objects' image areas.
-Shading lives in ``world_shade``.
+Shading lives in ``shade``.
 
 Shading is view-independent (Lambertian sun + sky ambient, static ground shadows, haze), so a
 static point has the same colour in every frame up to texture filtering: what makes the
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import world_scene as ws
-from .world_build import Scene
+from . import scene as ws
+from .build import Scene
 
 GROUND, SKY = -1, -2
 NEAR = 0.05  # metres
@@ -187,7 +187,7 @@ class FrameRenderer:
             depth: (H, W) float32 camera z in metres, 0 where the ray meets nothing (sky).
             moving: (H, W) bool, True where the pixel centre sees a moving car.
         """
-        from .world_shade import shade
+        from .shade import shade
 
         pose = self.scene.poses[frame]
         R, o = pose[:3, :3], pose[:3, 3]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import world_textures as tx
+from . import textures as tx
 
 CAMERA_HEIGHT = 1.65  # metres above the road, as KITTI's
 LANE_WIDTH = 3.5

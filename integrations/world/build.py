@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import world_scene as ws
-from .world_textures import Texture, pyramid
+from . import scene as ws
+from .textures import Texture, pyramid
 
 MAX_MAP_CELLS = 10e6  # bound on the ground raster's size; the cell grows for long sequences
 SUBPIX = 4  # cv2 drawing: fixed-point bits

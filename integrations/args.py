@@ -1,0 +1,56 @@
+"""Argument parsing shared by every command of every integration: sizes and comma lists, once.
+
+Each parser raises :class:`argparse.ArgumentTypeError` so argparse reports ``argument --flag: ...``
+and exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "yes_no_arg"]
+
+
+def check_size(size: tuple[int, int]) -> None:
+    """ValueError naming ``size`` unless both sides are positive multiples of 32 (the ResNet's stride)."""
+    h, w = size
+    if h <= 0 or w <= 0 or h % 32 or w % 32:
+        raise ValueError(f"size must be positive multiples of 32 (the depth network downsamples 32x), got {h}x{w}")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"128x416"`` -> (128, 416); ValueError if malformed or not multiples of 32."""
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size must look like HxW (e.g. 128x416), got {text!r}") from None
+    check_size((h, w))
+    return h, w
+
+
+def size_arg(text: str) -> tuple[int, int]:
+    """argparse ``type=`` for ``--size HxW``."""
+    try:
+        return parse_size(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def csv_arg(text: str) -> list[str]:
+    """``"a, b,,c"`` -> ``["a", "b", "c"]``."""
+    return [t.strip() for t in str(text).split(",") if t.strip()]
+
+
+def int_list_arg(text: str) -> tuple[int, ...]:
+    """``"10,20,40"`` -> ``(10, 20, 40)``."""
+    try:
+        return tuple(int(t) for t in csv_arg(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def yes_no_arg(text: str) -> bool:
+    """``yes`` -> True, ``no`` -> False."""
+    value = str(text).strip().lower()
+    if value not in ("yes", "no"):
+        raise argparse.ArgumentTypeError(f"expected yes or no, got {text!r}")
+    return value == "yes"

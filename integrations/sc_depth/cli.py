@@ -1,0 +1,49 @@
+"""Command-line entry points of the SC-Depth integration: ``train`` (here) and the dispatcher's helpers.
+
+``python -m integrations.sc_depth train --data DIR --out RUN [...]``: options in :mod:`.options`,
+the step and the loop in :mod:`.trainer`. Every error a user can cause (a missing or damaged file,
+a bad option) ends in one line on stderr naming the file or option, and exit status 1 (2 for flags).
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from .options import TrainOptions, parse_train
+
+__all__ = ["prepare_run", "main", "USER_ERRORS"]
+
+# What a user's input can raise; anything else is a bug and keeps its traceback.
+USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, ValueError, FloatingPointError)
+
+
+def prepare_run(opts: TrainOptions) -> None:
+    """Check the data, create RUN/ and write config.json (rank 0; a resumed run keeps its config)."""
+    data = Path(opts.data)
+    if not data.is_dir():
+        raise FileNotFoundError(f"--data {data}: no such folder")
+    out = Path(opts.out)
+    if opts.resume and not (out / "last.pt").exists():
+        raise FileNotFoundError(f"--resume: {out / 'last.pt'} does not exist")
+    if not opts.resume and out.exists() and any(out.glob("*.pt")):
+        raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if int(os.environ.get("RANK", "0")) == 0 and not opts.resume:
+        opts.save(out / "config.json")
+
+
+def main(argv: list[str]) -> int:
+    """``train``: parse, train, and turn user errors into one line and exit status 1."""
+    from .distributed import DataParallel
+    from .trainer import train
+
+    opts = parse_train(argv)
+    try:
+        train(opts)
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        DataParallel.close()
+    return 0

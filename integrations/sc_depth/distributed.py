@@ -1,0 +1,111 @@
+"""Data-parallel training without DistributedDataParallel: the four collective operations a step needs.
+
+:class:`DataParallel` is built once per run from the ``torchrun`` environment. In one process
+(``world_size == 1``) every operation is a no-op, so the trainer's step reads the same either way.
+(``world`` in this project means the synthetic world; the number of processes is ``world_size``.)
+
+Why not ``DistributedDataParallel``: its autograd hooks expect one forward pass per backward, and
+an SC-Depth step runs seven (three depth, four pose, as released) with decoder heads that get no
+gradient. So gradients are averaged explicitly, with one flattened all-reduce after backward.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+
+import torch
+import torch.distributed as dist
+from torch import nn
+
+__all__ = ["DataParallel", "device_for"]
+
+
+class DataParallel:
+    """The run's process group: rank, world_size and the collective operations of one step."""
+
+    def __init__(self, device: str = "cpu") -> None:
+        self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = 0
+        if self.world_size > 1:
+            if not dist.is_initialized():
+                dist.init_process_group("nccl" if device == "cuda" else "gloo")
+            self.rank, self.world_size = dist.get_rank(), dist.get_world_size()
+
+    @property
+    def active(self) -> bool:
+        """More than one process."""
+        return self.world_size > 1
+
+    def all_finite(self, loss: torch.Tensor) -> bool:
+        """True when the loss is finite on every rank (all must agree to skip, or the all-reduce hangs)."""
+        finite = torch.isfinite(loss.detach()).float()
+        if self.active:
+            dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+        return bool(finite.item() == 1)
+
+    def average_gradients(self, nets: Iterable[nn.Module]) -> None:
+        """One all-reduce of every gradient, flattened, divided by world_size (missing grads count as 0)."""
+        if not self.active:
+            return
+        params = [p for net in nets for p in net.parameters()]
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        dist.all_reduce(flat)
+        flat /= self.world_size
+        offset = 0
+        for p in params:
+            n = p.numel()
+            p.grad = flat[offset:offset + n].view_as(p).clone()
+            offset += n
+
+    def broadcast(self, nets: Iterable[nn.Module], with_parameters: bool) -> None:
+        """Rank 0's buffers (BatchNorm statistics, as DDP does) and optionally parameters to every rank."""
+        if not self.active:
+            return
+        for net in nets:
+            tensors = list(net.buffers()) + (list(net.parameters()) if with_parameters else [])
+            for t in tensors:
+                dist.broadcast(t.data, src=0)
+
+    def mean(self, values: torch.Tensor) -> torch.Tensor:
+        """Average a tensor over ranks (the step statistics)."""
+        if self.active:
+            dist.all_reduce(values)
+            values /= self.world_size
+        return values
+
+    def gather_object(self, obj: object) -> list:
+        """Every rank's ``obj`` (a collective: all ranks call it); ``[obj]`` in one process."""
+        if not self.active:
+            return [obj]
+        everyone = [None] * self.world_size
+        dist.all_gather_object(everyone, obj)
+        return everyone
+
+    def check_replicas(self, nets: Iterable[nn.Module], device: torch.device) -> None:
+        """Every rank must end with the same weights (gradients were averaged); fail loudly if not."""
+        if not self.active:
+            return
+        params = [p for net in nets for p in net.parameters()]
+        checksum = torch.stack([p.detach().double().sum() for p in params]).to(device)
+        gathered = [torch.empty_like(checksum) for _ in range(self.world_size)]
+        dist.all_gather(gathered, checksum)
+        if any(not torch.equal(gathered[0], g) for g in gathered[1:]):
+            raise RuntimeError("data-parallel replicas diverged: the ranks hold different weights after training")
+
+    @staticmethod
+    def close() -> None:
+        """Leave the process group, if there is one."""
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def device_for(name: str, rank: int) -> torch.device:
+    """``cpu``, or this rank's CUDA device (``LOCAL_RANK``)."""
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError("--device cuda: no CUDA device is available")
+        local = int(os.environ.get("LOCAL_RANK", rank))
+        torch.cuda.set_device(local)
+        return torch.device("cuda", local)
+    return torch.device("cpu")

@@ -1,0 +1,221 @@
+"""SC-Depth v1's networks: ``DispResNet`` (depth) and ``PoseResNet`` (relative pose).
+
+Both follow SC-SfMLearner-Release (``models/DispResNet.py``, ``models/PoseResNet.py``), whose
+encoder and decoders come from Monodepth2, with the same module tree, so a released SC-Depth
+checkpoint's ``state_dict`` loads with ``strict=True``:
+
+- ``encoder.encoder.<torchvision ResNet key>`` (the ``fc`` layer is kept, unused, as released);
+- ``DispResNet``: ``decoder.decoder.{0..9}.conv.conv.*`` (``upconv`` i = 4..0, two per level),
+  ``decoder.decoder.{10..13}.conv.*`` (``dispconv`` scales 0..3);
+- ``PoseResNet``: ``decoder.net.{0..3}.*`` (``squeeze``, ``pose 0``, ``pose 1``, ``pose 2``).
+
+Input normalisation: the release normalises images in its data transform,
+``(x - 0.45) / 0.225`` per channel, and feeds the networks the normalised tensors. Here the
+networks take images in [0, 1] and apply that same normalisation first (``normalize_input=True``),
+so ``net(x)`` equals the released ``net((x - 0.45) / 0.225)``. Pass ``normalize_input=False``
+to feed already-normalised tensors. (The losses do the same on their side: see ``losses.py``.)
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .resnet import ResNet, ResNetEncoder, load_pretrained, resnet18, resnet50
+
+__all__ = [
+    "IMAGE_MEAN", "IMAGE_STD", "normalize_image", "ResNet", "ResNetEncoder", "resnet18", "resnet50",
+    "load_pretrained", "DepthDecoder", "PoseDecoder", "DispResNet", "PoseResNet",
+]
+
+IMAGE_MEAN = 0.45
+"""Per-channel mean of SC-Depth's input normalisation (all three channels)."""
+IMAGE_STD = 0.225
+"""Per-channel std of SC-Depth's input normalisation (all three channels)."""
+
+
+def normalize_image(img: Tensor) -> Tensor:
+    """SC-Depth's input normalisation ``(img - 0.45) / 0.225`` (img in [0, 1]; any shape)."""
+    return (img - IMAGE_MEAN) / IMAGE_STD
+
+
+def _check_images(img: Tensor, name: str, channels: int) -> None:
+    if not isinstance(img, Tensor) or img.dim() != 4 or img.shape[1] != channels:
+        shape = tuple(img.shape) if isinstance(img, Tensor) else type(img).__name__
+        raise ValueError(f"`{name}` must be a (B, {channels}, H, W) tensor, got {shape}")
+    h, w = img.shape[2], img.shape[3]
+    if h % 32 or w % 32 or h < 64 or w < 64:  # the decoder reflection-pads the 1/32 features by 1
+        raise ValueError(f"`{name}` height and width must be multiples of 32 and at least 64, got {(h, w)}")
+
+
+class _Conv3x3(nn.Module):
+    """Reflection-pad by 1, then a 3x3 convolution with bias (Monodepth2's ``Conv3x3``)."""
+
+    def __init__(self, in_ch: int, out_ch: int) -> None:
+        super().__init__()
+        self.pad = nn.ReflectionPad2d(1)
+        self.conv = nn.Conv2d(in_ch, out_ch, 3)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.conv(self.pad(x))
+
+
+class _ConvBlock(nn.Module):
+    """``_Conv3x3`` followed by ELU (Monodepth2's ``ConvBlock``)."""
+
+    def __init__(self, in_ch: int, out_ch: int) -> None:
+        super().__init__()
+        self.conv = _Conv3x3(in_ch, out_ch)
+        self.nonlin = nn.ELU(inplace=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.nonlin(self.conv(x))
+
+
+class DepthDecoder(nn.Module):
+    """Monodepth2 disparity decoder as used by SC-Depth: ``disp = 10 * sigmoid(z) + 0.01``.
+
+    Five levels i = 4..0: ConvBlock, x2 upsampling, concatenation with encoder feature i-1
+    (skip), ConvBlock; a 1-channel ``_Conv3x3`` head at levels 0..3. Disparity lies in
+    (0.01, 10.01), so depth = 1 / disp lies in (0.0999, 100).
+
+    Args:
+        num_ch_enc: encoder channels (five ints).
+        upsample_mode: ``"nearest"`` as in SC-SfMLearner-Release (``"bilinear"`` is sc_depth_pl's).
+
+    Shape:
+        - Input: the five encoder features of an (B, 3, H, W) image.
+        - Output: four disparities, finest first: (B, 1, H / 2^s, W / 2^s), s = 0..3.
+    """
+
+    alpha = 10.0
+    beta = 0.01
+    num_ch_dec = (16, 32, 64, 128, 256)
+    scales = (0, 1, 2, 3)
+
+    def __init__(self, num_ch_enc: tuple[int, ...] | list[int], upsample_mode: str = "nearest") -> None:
+        super().__init__()
+        if len(num_ch_enc) != 5:
+            raise ValueError(f"num_ch_enc must list 5 channel counts, got {num_ch_enc!r}")
+        if upsample_mode not in ("nearest", "bilinear"):
+            raise ValueError(f"upsample_mode must be 'nearest' or 'bilinear', got {upsample_mode!r}")
+        self.upsample_mode = upsample_mode
+        enc, dec = [int(c) for c in num_ch_enc], self.num_ch_dec
+        blocks: list[nn.Module] = []
+        for i in range(4, -1, -1):  # order = the release's OrderedDict order, hence its keys
+            blocks.append(_ConvBlock(enc[-1] if i == 4 else dec[i + 1], dec[i]))  # ("upconv", i, 0)
+            blocks.append(_ConvBlock(dec[i] + (enc[i - 1] if i > 0 else 0), dec[i]))  # ("upconv", i, 1)
+        blocks += [_Conv3x3(dec[s], 1) for s in self.scales]  # ("dispconv", s)
+        self.decoder = nn.ModuleList(blocks)
+
+    def forward(self, features: list[Tensor]) -> list[Tensor]:
+        x, disps = features[-1], []
+        for k, i in enumerate(range(4, -1, -1)):
+            x = self.decoder[2 * k](x)
+            if self.upsample_mode == "nearest":
+                x = F.interpolate(x, scale_factor=2, mode="nearest")
+            else:
+                x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+            if i > 0:
+                x = torch.cat([x, features[i - 1]], dim=1)
+            x = self.decoder[2 * k + 1](x)
+            if i in self.scales:
+                disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
+        return disps[::-1]
+
+
+class PoseDecoder(nn.Module):
+    """Monodepth2 / SC-Depth pose decoder: 6 numbers ``0.01 * mean_HW(conv(...))``.
+
+    ``squeeze`` 1x1 (C -> 256) + ReLU, ``pose 0`` 3x3 + ReLU, ``pose 1`` 3x3 + ReLU,
+    ``pose 2`` 1x1 (256 -> 6), global mean over H and W, times 0.01.
+
+    Shape:
+        - Input: the five features of the 2-image encoder (only the last is used).
+        - Output: (B, 6) = [tx, ty, tz, rx, ry, rz] (Euler angles in radians).
+    """
+
+    def __init__(self, num_ch_enc: tuple[int, ...] | list[int]) -> None:
+        super().__init__()
+        self.net = nn.ModuleList([
+            nn.Conv2d(int(num_ch_enc[-1]), 256, 1),  # squeeze
+            nn.Conv2d(256, 256, 3, 1, 1),  # pose 0
+            nn.Conv2d(256, 256, 3, 1, 1),  # pose 1
+            nn.Conv2d(256, 6, 1),  # pose 2
+        ])
+
+    def forward(self, features: list[Tensor]) -> Tensor:
+        out = F.relu(self.net[0](features[-1]))
+        out = F.relu(self.net[1](out))
+        out = F.relu(self.net[2](out))
+        out = self.net[3](out).mean(3).mean(2)
+        return 0.01 * out.view(-1, 6)
+
+
+class DispResNet(nn.Module):
+    """SC-Depth's depth network: ResNet encoder + :class:`DepthDecoder`.
+
+    Args:
+        num_layers: 18 or 50 (encoder depth).
+        pretrained: optional path to a torchvision ImageNet ``state_dict`` file for the encoder
+            (nothing is downloaded; ``None`` = random init, the release's ``--with-pretrain 0``).
+        normalize_input: apply ``(x - 0.45) / 0.225`` first (inputs in [0, 1]); see the module doc.
+        upsample_mode: decoder upsampling, ``"nearest"`` as released.
+
+    Shape:
+        - Input: (B, 3, H, W) float in [0, 1], H and W multiples of 32, at least 64.
+        - Output: a list of disparities in (0.01, 10.01). In training mode the four scales
+          [(B, 1, H, W), (B, 1, H/2, W/2), (B, 1, H/4, W/4), (B, 1, H/8, W/8)]; in eval mode only
+          the finest, ``[(B, 1, H, W)]`` (the release returns that tensor bare; a one-element
+          list keeps the return type fixed). Depth is ``1 / disp``.
+    """
+
+    def __init__(
+        self, num_layers: int = 18, pretrained: str | None = None, *,
+        normalize_input: bool = True, upsample_mode: str = "nearest",
+    ) -> None:
+        super().__init__()
+        self.normalize_input = normalize_input
+        self.encoder = ResNetEncoder(num_layers, num_input_images=1, pretrained=pretrained)
+        self.decoder = DepthDecoder(self.encoder.num_ch_enc, upsample_mode=upsample_mode)
+
+    def forward(self, img: Tensor) -> list[Tensor]:
+        _check_images(img, "img", 3)
+        x = normalize_image(img) if self.normalize_input else img
+        disps = self.decoder(self.encoder(x))
+        return disps if self.training else disps[:1]
+
+
+class PoseResNet(nn.Module):
+    """SC-Depth's pose network: 2-image ResNet encoder (6 input channels) + :class:`PoseDecoder`.
+
+    ``pose_net(A, B)`` is the rigid motion taking 3D points from camera A's frame to camera B's
+    (``pose_vec2mat`` of it is [R | t] with X_B = R X_A + t); SC-Depth uses it to warp B into A.
+    The release always trains the pose net with ResNet-18.
+
+    Args:
+        num_layers: 18 or 50.
+        pretrained: optional torchvision ImageNet ``state_dict`` file; ``conv1`` is repeated for
+            the two frames and halved (see :func:`load_pretrained`).
+        normalize_input: apply ``(x - 0.45) / 0.225`` to both frames first (inputs in [0, 1]).
+
+    Shape:
+        - Input: img1, img2 each (B, 3, H, W) float in [0, 1], H and W multiples of 32, at least 64.
+        - Output: (B, 6) = [tx, ty, tz, rx, ry, rz] (already scaled by 0.01).
+    """
+
+    def __init__(self, num_layers: int = 18, pretrained: str | None = None, *, normalize_input: bool = True) -> None:
+        super().__init__()
+        self.normalize_input = normalize_input
+        self.encoder = ResNetEncoder(num_layers, num_input_images=2, pretrained=pretrained)
+        self.decoder = PoseDecoder(self.encoder.num_ch_enc)
+
+    def forward(self, img1: Tensor, img2: Tensor) -> Tensor:
+        _check_images(img1, "img1", 3)
+        _check_images(img2, "img2", 3)
+        if img1.shape != img2.shape:
+            raise ValueError(f"`img1` and `img2` must have the same shape, got {tuple(img1.shape)} and {tuple(img2.shape)}")
+        x = torch.cat([img1, img2], dim=1)
+        if self.normalize_input:
+            x = normalize_image(x)
+        return self.decoder(self.encoder(x))

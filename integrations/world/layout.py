@@ -1,0 +1,336 @@
+"""Reading SC-Depth's prepared layout: real KITTI prepared by SC-Depth, or the synthetic world.
+
+The layout (SC-SfMLearner-Release ``data/prepare_train_data.py``; :mod:`integrations.world`
+writes the same)::
+
+    root/train.txt, val.txt[, test.txt]   scene folder names, one a line
+    root/<scene>/*.jpg (or .png)          frames, sorted by name
+    root/<scene>/cam.txt                  3x3 intrinsics at the stored frame size
+    root/<scene>/<frame>.npy              optional depth beside each frame (float32 metres, 0 = none)
+    root/<scene>/poses.txt                optional, KITTI odometry: 12 numbers a line, 3x4 camera-to-world
+
+Resizing follows SC-Depth's loaders (``RescaleTo`` / the preparation script): row 0 of K
+(fx, cx) is scaled by W / W0 and row 1 (fy, cy) by H / H0. This is not the half-pixel-exact
+rescaling (cx' = (cx + 0.5) W / W0 - 0.5); the difference is at most half a pixel of principal
+point and is kept for parity with SC-Depth.
+Images are resized with area averaging when shrinking and bilinearly when enlarging; depth with
+nearest neighbour (never mixing depths across an edge; 0 stays "invalid").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .. import args
+
+__all__ = ["IMAGE_SUFFIXES", "check_size", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
+           "scale_intrinsics", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames"]
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+def check_size(size: tuple[int, int]) -> tuple[int, int]:
+    """(H, W) as ints; ValueError naming ``size`` unless both are positive multiples of 32."""
+    try:
+        h, w = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"size must be a pair (H, W), got {size!r}") from None
+    args.check_size((h, w))
+    return h, w
+
+
+def _read_text(path: Path, what: str) -> str:
+    """A text file's contents; ValueError naming it if it is binary (not a text ``what``)."""
+    try:
+        return path.read_text()
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file (expected {what})") from None
+
+
+def read_split(root: str | Path, split: str) -> list[str]:
+    """Scene names listed in ``root/<split>.txt`` (blank lines skipped).
+
+    Raises:
+        FileNotFoundError: naming the split file if it is missing.
+    """
+    path = Path(root) / f"{split}.txt"
+    if not path.is_file():
+        raise FileNotFoundError(f"split file {path} not found (expected one scene folder name a line)")
+    return [line.strip() for line in _read_text(path, "one scene folder name a line").splitlines() if line.strip()]
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """One scene folder.
+
+    Attributes:
+        name: the folder's name.
+        folder: its path.
+        frames: sorted image paths (.jpg/.jpeg/.png).
+        K: (3, 3) float64 intrinsics at the stored frame size.
+        poses: (N, 4, 4) float64 camera-to-world poses, or None without poses.txt.
+        depth: the .npy beside each frame, or None unless every frame has one.
+    """
+
+    name: str
+    folder: Path
+    frames: list[Path]
+    K: np.ndarray
+    poses: np.ndarray | None
+    depth: list[Path] | None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def _read_intrinsics(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: every scene folder needs its 3x3 intrinsics in cam.txt")
+    text = _read_text(path, "a 3x3 intrinsics matrix")
+    try:
+        values = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=1).ravel()
+    except ValueError as err:
+        raise ValueError(f"{path} is malformed: expected a 3x3 matrix of numbers ({err})") from None
+    if values.size != 9 or not np.all(np.isfinite(values)):
+        raise ValueError(f"{path} is malformed: expected 9 finite numbers (a 3x3 matrix), got {values.size}")
+    K = values.reshape(3, 3)
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise ValueError(f"{path} is not an intrinsics matrix (need fx, fy > 0 and last row 0 0 1): {K.tolist()}")
+    return K
+
+
+def _read_poses(path: Path, n: int) -> np.ndarray:
+    text = _read_text(path, "12 numbers a line")
+    try:
+        rows = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=2)
+    except ValueError as err:
+        raise ValueError(f"{path} is malformed: expected 12 numbers a line ({err})") from None
+    if rows.size == 0:
+        raise ValueError(f"{path} is empty: expected one line of 12 numbers per frame ({n} frames)")
+    if rows.shape[1] != 12 or not np.all(np.isfinite(rows)):
+        raise ValueError(f"{path} is malformed: expected 12 finite numbers a line, got {rows.shape[1]} a line")
+    if rows.shape != (n, 12):
+        raise ValueError(f"{path} must have one line of 12 numbers per frame ({n} frames), got shape {rows.shape}")
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, :4] = rows.reshape(n, 3, 4)
+    return poses
+
+
+def _check_numbering(folder: Path, frames: list[Path]) -> None:
+    """Frames named by number (000000.jpg, ...) must not skip one: name the first missing frame."""
+    if not all(f.stem.isdigit() for f in frames):
+        return
+    numbers = [int(f.stem) for f in frames]
+    expected = range(numbers[0], numbers[0] + len(numbers))
+    if numbers != list(expected):
+        missing = next(i for i in range(numbers[0], numbers[-1] + 1) if i not in set(numbers))
+        width = len(frames[0].stem)
+        raise ValueError(f"{folder}: frame {missing:0{width}d}{frames[0].suffix} is missing from the sequence "
+                         f"(frames {frames[0].stem} to {frames[-1].stem}, {len(frames)} present)")
+
+
+def read_sequence(folder: str | Path) -> Sequence:
+    """Read a scene folder's frame list, intrinsics and (optional) poses and depth paths.
+
+    Raises:
+        FileNotFoundError: the folder or its cam.txt is missing.
+        ValueError: cam.txt or poses.txt malformed, or fewer than 3 frames.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"scene folder {folder} not found")
+    K = _read_intrinsics(folder / "cam.txt")
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    if len(frames) < 3:
+        raise ValueError(f"scene folder {folder} has {len(frames)} frames (.jpg/.png); at least 3 are needed")
+    _check_numbering(folder, frames)
+    pose_file = folder / "poses.txt"
+    poses = _read_poses(pose_file, len(frames)) if pose_file.is_file() else None
+    depth = [f.with_suffix(".npy") for f in frames]
+    depth = depth if all(p.is_file() for p in depth) else None
+    return Sequence(folder.name, folder, frames, K, poses, depth)
+
+
+def load_image(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; ValueError naming the file if it cannot be read as an image.
+
+    A JPEG must end with its end-of-image marker: OpenCV decodes a truncated one without an error
+    (the missing rows come out grey), so the marker is checked first.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"cannot read image {path} ({err.strerror or err})") from None
+    if not data:
+        raise ValueError(f"cannot read image {path}: the file is empty")
+    if path.suffix.lower() in (".jpg", ".jpeg") and data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-64:]:
+        raise ValueError(f"cannot read image {path}: truncated JPEG (no end-of-image marker)")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"cannot read image {path} (truncated or not an image)")
+    return image[..., ::-1]
+
+
+def load_depth(path: Path) -> np.ndarray:
+    """(H, W) float32 depth in metres from a .npy file (0 = no depth)."""
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as err:
+        raise ValueError(f"cannot read depth {path}: truncated or not a .npy array ({err})") from None
+    if not isinstance(depth, np.ndarray) or not np.issubdtype(depth.dtype, np.number):
+        raise ValueError(f"depth {path} must be a numeric array, got {getattr(depth, 'dtype', type(depth))}")
+    if depth.ndim == 3 and depth.shape[0] == 1:
+        depth = depth[0]
+    if depth.ndim != 2:
+        raise ValueError(f"depth {path} must be a 2-D array, got shape {depth.shape}")
+    return depth.astype(np.float32, copy=False)
+
+
+def scale_intrinsics(K: np.ndarray, source: tuple[int, int], target: tuple[int, int]) -> np.ndarray:
+    """K for frames resized from ``source`` (H0, W0) to ``target`` (H, W), SC-Depth's way.
+
+    Row 0 (fx, skew, cx) is multiplied by W / W0, row 1 (fy, cy) by H / H0; a new array.
+    """
+    out = np.array(K, dtype=np.float64)
+    out[0] *= target[1] / source[1]
+    out[1] *= target[0] / source[0]
+    return out
+
+
+def image_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+    """(H0, W0, 3) uint8 -> (3, H, W) float32 in [0, 1] at ``size``."""
+    h, w = size
+    if image.shape[:2] != (h, w):
+        shrink = h < image.shape[0] or w < image.shape[1]
+        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
+
+
+def depth_tensor(depth: np.ndarray, size: tuple[int, int] | None) -> torch.Tensor:
+    """(H0, W0) float32 -> (1, H, W) float32, nearest-neighbour resized (``size`` None: as stored)."""
+    if size is not None and depth.shape != tuple(size):
+        depth = cv2.resize(depth, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+    return torch.from_numpy(np.ascontiguousarray(depth))[None].float()
+
+
+def _sequences(root: Path, split: str, sequences: list[str] | None, max_frames: int | None) -> list[Sequence]:
+    if max_frames is not None and max_frames < 3:
+        raise ValueError(f"max_frames must be >= 3 (a triplet needs t-1, t, t+1), got {max_frames}")
+    names = read_split(root, split) if sequences is None else list(sequences)
+    if not names:
+        raise ValueError(f"no sequences chosen: {root / (split + '.txt')} is empty (expected one scene folder name "
+                         "a line) and no sequences were given")
+    if sequences is None:
+        for name in names:
+            if not (root / name).is_dir():
+                raise ValueError(f"{root / (split + '.txt')} lists {name!r}, but {root / name} is not a folder "
+                                 "(a damaged split file?)")
+    seqs = [read_sequence(root / name) for name in names]
+    if max_frames is None:
+        return seqs
+    return [Sequence(s.name, s.folder, s.frames[:max_frames], s.K, None if s.poses is None else s.poses[:max_frames],
+                     None if s.depth is None else s.depth[:max_frames]) for s in seqs]
+
+
+class TripletDataset(Dataset):
+    """Training triplets (t-1, t, t+1) of SC-Depth over a prepared folder.
+
+    Args:
+        root: the dataset folder (split files and scene folders).
+        split: "train", "val" or "test": which ``<split>.txt`` lists the scenes.
+        size: (H, W) of the returned images, multiples of 32.
+        sequences: scene names to use instead of the split file.
+        max_frames: keep only the first N (>= 3) frames of every scene.
+        with_depth: return ground-truth depth for scenes that have it.
+
+    Items (dict):
+        ``"image"``: (3, H, W) float32 in [0, 1], frame t.
+        ``"ref_images"``: (2, 3, H, W) float32, frames t-1 and t+1.
+        ``"intrinsics"``: (3, 3) float32, K scaled to ``size`` (see the module docstring).
+        ``"depth"``: (1, H, W) float32 metres, 0 = invalid (only with ``with_depth`` and when the
+        scene has depth).
+        ``"index"``: int, the item's index.
+    """
+
+    def __init__(self, root: str | Path, split: str = "train", size: tuple[int, int] = (128, 416),
+                 sequences: list[str] | None = None, max_frames: int | None = None, with_depth: bool = False) -> None:
+        self.size = check_size(size)
+        self.root = Path(root)
+        self.sequences = _sequences(self.root, split, sequences, max_frames)
+        self.with_depth = with_depth
+        self.samples = [(i, t) for i, s in enumerate(self.sequences) for t in range(1, len(s) - 1)]
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> dict:
+        i, t = self.samples[index]
+        seq = self.sequences[i]
+        images = [load_image(seq.frames[k]) for k in (t - 1, t, t + 1)]
+        item = {
+            "image": image_tensor(images[1], self.size),
+            "ref_images": torch.stack([image_tensor(images[0], self.size), image_tensor(images[2], self.size)]),
+            "intrinsics": torch.from_numpy(scale_intrinsics(seq.K, images[1].shape[:2], self.size)).float(),
+            "index": int(index),
+        }
+        if self.with_depth and seq.depth is not None:
+            item["depth"] = depth_tensor(load_depth(seq.depth[t]), self.size)
+        return item
+
+
+class FrameDataset(Dataset):
+    """Single frames of one scene, in order (for depth evaluation and for chaining visual odometry).
+
+    Args:
+        source: a scene folder or a ``Sequence``.
+        size: (H, W) of the returned images, multiples of 32.
+        native_depth: return depth at its stored size (SC-Depth evaluates there) instead of ``size``.
+
+    Items (dict): ``"image"`` (3, H, W) float32 in [0, 1]; ``"intrinsics"`` (3, 3) float32 scaled
+    to ``size``; ``"index"`` int; ``"depth"`` (1, H, W) float32 metres, 0 = invalid, when the scene
+    has depth; ``"pose"`` (4, 4) float32 camera-to-world, when it has poses.
+    """
+
+    def __init__(self, source: str | Path | Sequence, size: tuple[int, int] = (128, 416),
+                 native_depth: bool = False) -> None:
+        self.size = check_size(size)
+        self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
+        self.native_depth = native_depth
+
+    def __len__(self) -> int:
+        return len(self.sequence)
+
+    def __getitem__(self, index: int) -> dict:
+        seq = self.sequence
+        image = load_image(seq.frames[index])
+        item = {
+            "image": image_tensor(image, self.size),
+            "intrinsics": torch.from_numpy(scale_intrinsics(seq.K, image.shape[:2], self.size)).float(),
+            "index": int(index),
+        }
+        if seq.depth is not None:
+            item["depth"] = depth_tensor(load_depth(seq.depth[index]), None if self.native_depth else self.size)
+        if seq.poses is not None:
+            item["pose"] = torch.from_numpy(seq.poses[index]).float()
+        return item
+
+
+def validation_frames(root: str | Path, size: tuple[int, int], count: int) -> Dataset | None:
+    """At most ``count`` frames, evenly spaced, of the ``val`` sequences that have depth; None if there are none."""
+    try:
+        names = read_split(root, "val")
+    except FileNotFoundError:
+        return None
+    sets = [FrameDataset(Path(root) / n, size=size) for n in names]
+    sets = [s for s in sets if s.sequence.depth is not None]
+    if not sets:
+        return None
+    frames = torch.utils.data.ConcatDataset(sets)
+    keep = np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int)
+    return torch.utils.data.Subset(frames, sorted(set(keep.tolist())))

@@ -1,0 +1,118 @@
+"""Every file the command lines read, damaged three ways: truncated, empty, and of the wrong kind.
+
+Each must end the command with one line on stderr that names the file, and a non-zero exit status,
+never a traceback (a full disk or a copy cut short is an everyday event).
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from integrations.sc_depth.__main__ import main as cli
+
+SIZE = "64x96"
+TRAIN = ["--size", SIZE, "--batch-size", "1", "--steps", "1", "--val-every", "0", "--min-valid", "100",
+         "--max-frames", "6", "--no-progress"]
+
+
+@pytest.fixture
+def data(tiny_world: Path, tmp_path: Path) -> Path:
+    """A private copy of the tiny world, free to damage."""
+    return Path(shutil.copytree(tiny_world, tmp_path / "world"))
+
+
+@pytest.fixture(scope="module")
+def run(tiny_world: Path, tmp_path_factory) -> Path:
+    """A finished one-step run (its last.pt and config.json are the files to damage)."""
+    out = tmp_path_factory.mktemp("run") / "r"
+    assert cli(["train", "--data", str(tiny_world), "--out", str(out), *TRAIN]) == 0
+    return out
+
+
+def damage(path: Path, how: str, other: Path) -> None:
+    """``truncated``: keep the first third; ``empty``: zero bytes; ``wrong``: another file's bytes."""
+    if how == "truncated":
+        path.write_bytes(path.read_bytes()[: max(len(path.read_bytes()) // 3, 1)])
+    elif how == "empty":
+        path.write_bytes(b"")
+    else:
+        path.write_bytes(other.read_bytes())
+
+
+def one_line_naming(capsys, name: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and name in lines[0], err
+    return lines[0]
+
+
+HOWS = ("truncated", "empty", "wrong")
+
+
+@pytest.mark.parametrize("how", HOWS)
+@pytest.mark.parametrize("target, other", [
+    ("train.txt", "seq_00/000000.jpg"),  # the split file
+    ("seq_00/cam.txt", "seq_00/000000.jpg"),
+    ("seq_00/poses.txt", "seq_00/000000.npy"),
+    ("seq_00/000003.jpg", "seq_00/cam.txt"),  # an image in the middle of the sequence
+])
+def test_train_names_a_damaged_data_file(data, tmp_path, capsys, target, other, how):
+    if target == "train.txt" and how == "truncated":
+        (data / "train.txt").write_text("seq_0")  # the name cut short
+    else:
+        damage(data / target, how, data / other)
+    status = cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN, "--steps", "3"])
+    assert status == 1
+    one_line_naming(capsys, target.split("/")[-1])
+
+
+@pytest.mark.parametrize("how", HOWS)
+def test_eval_names_a_damaged_depth_map(data, run, tmp_path, capsys, how):
+    target = data / "seq_02" / "000004.npy"  # test sequence: eval reads its ground truth
+    damage(target, how, data / "seq_02" / "000004.jpg")
+    status = cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
+                  "--vo-lengths", "2,4"])
+    assert status == 1
+    one_line_naming(capsys, "000004.npy")
+
+
+def test_a_missing_frame_is_named_as_such(data, tmp_path, capsys):
+    (data / "seq_00" / "000005.jpg").unlink()
+    (data / "seq_00" / "000005.npy").unlink()
+    assert cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN]) == 1
+    line = one_line_naming(capsys, "000005.jpg")
+    assert "missing" in line and "poses.txt" not in line
+
+
+@pytest.mark.parametrize("how", HOWS)
+def test_resume_and_eval_name_a_damaged_checkpoint(run, tmp_path, capsys, how, tiny_world):
+    copy = Path(shutil.copytree(run, tmp_path / "copy"))
+    damage(copy / "last.pt", how, copy / "config.json")
+    assert cli(["train", "--data", str(tiny_world), "--out", str(copy), *TRAIN, "--steps", "2", "--resume"]) == 1
+    one_line_naming(capsys, "last.pt")
+    assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(copy / "last.pt"),
+                "--out", str(tmp_path / "e"), "--vo-lengths", "2,4"]) == 1
+    one_line_naming(capsys, "last.pt")
+
+
+@pytest.mark.parametrize("how", HOWS)
+def test_config_file_damage_is_named(run, tmp_path, capsys, how, tiny_world):
+    config = tmp_path / "config.json"
+    shutil.copy(run / "config.json", config)
+    damage(config, how, run / "last.pt")
+    with pytest.raises(SystemExit) as e:
+        cli(["train", "--config", str(config), "--out", str(tmp_path / "r")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "config.json" in err and "Traceback" not in err
+
+
+def test_config_gives_the_runs_options_as_defaults(run, tmp_path):
+    from integrations.sc_depth.options import parse_train
+
+    opts = parse_train(["--config", str(run / "config.json"), "--out", str(tmp_path / "new"), "--steps", "7"])
+    assert opts.size == (64, 96) and opts.max_frames == 6 and opts.steps == 7  # the run's, then the flag's
+    assert opts.out == str(tmp_path / "new") and not opts.resume

@@ -1,0 +1,31 @@
+"""Packaging: the library needs only torch and numpy; everything else is an extra."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXTRAS_ONLY = ("cv2", "skimage", "tqdm", "matplotlib", "kornia", "integrations")
+
+
+def test_the_library_declares_only_torch_and_numpy():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert sorted(project["dependencies"]) == ["numpy", "torch"]
+    assert (ROOT / "augundo" / "py.typed").is_file()
+
+
+def test_import_augundo_works_without_the_extras():
+    """Block every extra (an import of one raises ImportError) and run the package's own example."""
+    code = (
+        "import sys\n"
+        f"for name in {EXTRAS_ONLY!r}: sys.modules[name] = None\n"
+        "import torch, augundo\n"
+        "out, record = augundo.preset('kitti-mono')({'image': torch.rand(2, 3, 64, 224)}, generator=0)\n"
+        "pred, valid = record.undo(torch.rand(2, 1, 64, 224))\n"
+        "print(pred.shape[0], valid.dtype)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["2", "torch.bool"]

@@ -22,8 +22,8 @@ import torch
 
 from integrations.sc_depth.model.geometry import sample_validity, warp_with_grid
 from integrations.sc_depth.model.losses import _erode3
-from integrations.sc_depth.modes import Snippet, make_views
 from integrations.sc_depth.model.networks import normalize_image
+from integrations.sc_depth.modes import Snippet, make_views
 from integrations.sc_depth.options import TrainOptions, parse_size
 from integrations.sc_depth.trainer import Trainer
 

@@ -3,14 +3,16 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXTRAS_ONLY = ("cv2", "skimage", "tqdm", "matplotlib", "kornia", "integrations")
 
 
 def test_the_library_declares_only_torch_and_numpy():
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert sorted(project["dependencies"]) == ["numpy", "torch"]
     assert (ROOT / "augundo" / "py.typed").is_file()

@@ -27,8 +27,8 @@ from torch.utils.data import DataLoader
 from ..args import csv_arg, int_list_arg, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
-from .model.geometry import pose_vec2mat
 from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
+from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
 from .runfiles import read_checkpoint
 

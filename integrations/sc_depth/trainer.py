@@ -21,10 +21,10 @@ import augundo
 
 from ..world.layout import TripletDataset, validation_frames
 from .distributed import DataParallel, device_for
-from .model.losses import LossWeights, total_loss
 from .metrics import depth_metrics
-from .modes import Snippet, Views, make_views
+from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
+from .modes import Snippet, Views, make_views
 from .options import TrainOptions, resumable_options
 from .runfiles import CsvLog, atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
 

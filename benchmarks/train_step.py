@@ -1,6 +1,15 @@
-"""Seconds per SC-Depth training step for each augmentation mode, and augundo's share of it.
+"""Seconds per SC-Depth training step for each augmentation mode, and augundo's share of it;
+then, with ``--variants``, what each throughput option changes against today's step.
 
     python benchmarks/train_step.py [--size 128x416] [--batch-size 4] [--repeats 5] [--threads 2]
+    python benchmarks/train_step.py --variants [--compile] [--size 64x224]
+
+Variants (augundo mode, same batch, same initial weights, interleaved in a rotating order, medians):
+``baseline`` (one depth call per frame, contiguous tensors), ``channels_last`` (networks and inputs),
+``stacked`` (one depth call over the 3B frames, ``--stacked-depth``), ``channels_last+stacked``,
+``1 thread`` (``torch.set_num_threads(1)`` for the baseline step), and with ``--compile``,
+``compiled`` (``torch.compile`` of both networks; compile time excluded). Validation: 32 frames
+through the depth net under ``torch.no_grad`` against ``torch.inference_mode``.
 
 Each mode gets its own Trainer (same seed, same initial weights) and the same batch of random
 frames; modes are interleaved repeat by repeat, in a rotating order, so machine noise hits all of
@@ -50,6 +59,62 @@ def seconds(fn) -> float:
     return time.perf_counter() - t0
 
 
+VARIANTS = {"baseline": {}, "channels_last": {"channels_last": True}, "stacked": {"stacked_depth": True},
+            "channels_last+stacked": {"channels_last": True, "stacked_depth": True}}
+
+
+def variants(args, data, batch) -> None:
+    """Throughput options against today's step, in one process."""
+    base = dict(aug="augundo", size=args.size, batch_size=args.batch_size, device=args.device, val_every=0,
+                progress=False)
+    trainers = {name: Trainer(TrainOptions(**base, **kw), train_set=data) for name, kw in VARIANTS.items()}
+    if args.compile:
+        t = Trainer(TrainOptions(**base), train_set=data)
+        t.depth_net, t.pose_net = torch.compile(t.depth_net), torch.compile(t.pose_net)
+        t.nets = (t.depth_net, t.pose_net)
+        trainers["compiled"] = t
+    runs = {name: (lambda t=t: t.train_step(batch)) for name, t in trainers.items()}
+    one = trainers["baseline"]
+
+    def one_thread():
+        torch.set_num_threads(1)
+        try:
+            one.train_step(batch)
+        finally:
+            torch.set_num_threads(args.threads)
+
+    runs["1 thread"] = one_thread
+    images = torch.rand(32, 3, *args.size)
+    net = one.depth_net
+
+    def validate(context):
+        net.eval()
+        with context():
+            for chunk in images.split(8):
+                (1.0 / net(chunk)[0]).sum().item()
+        net.train()
+
+    runs["val no_grad (32 frames)"] = lambda: validate(torch.no_grad)
+    runs["val inference_mode (32 frames)"] = lambda: validate(torch.inference_mode)
+    names = list(runs)
+    for name in names:  # warm-up (and, for compiled, the compilation)
+        t0 = time.perf_counter()
+        runs[name]()
+        if name == "compiled":
+            print(f"torch.compile: first step {time.perf_counter() - t0:.1f} s (compilation)")
+    times = {n: [] for n in names}
+    for r in range(args.repeats):
+        for n in names[r % len(names):] + names[:r % len(names)]:
+            times[n].append(seconds(runs[n]))
+    med = {n: statistics.median(v) for n, v in times.items()}
+    h, w = args.size
+    print(f"\nvariants: augundo, batch {args.batch_size}, {h}x{w}, {args.threads} threads, medians of {args.repeats}")
+    print(f"{'variant':<32}{'s':>8}{'vs baseline':>13}")
+    for n in names:
+        ref = med["val no_grad (32 frames)"] if n.startswith("val") else med["baseline"]
+        print(f"{n:<32}{med[n]:>8.3f}{ref / med[n]:>12.2f}x")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", type=parse_size, default=(128, 416))
@@ -57,10 +122,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--variants", action="store_true", help="measure the throughput options instead of the modes")
+    p.add_argument("--compile", action="store_true", help="with --variants: also torch.compile (slow to compile)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     data = RandomTriplets(args.batch_size, args.size)
     batch = torch.utils.data.default_collate([data[i] for i in range(args.batch_size)])
+    if args.variants:
+        variants(args, data, batch)
+        return 0
     trainers = {m: Trainer(TrainOptions(aug=m, size=args.size, batch_size=args.batch_size, device=args.device,
                                         val_every=0, progress=False), train_set=data) for m in MODES}
     sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)

@@ -39,9 +39,12 @@ class Snippet:
     K: torch.Tensor
 
     @staticmethod
-    def from_batch(batch: dict, device: torch.device) -> "Snippet":
-        refs = batch["ref_images"].to(device)
-        return Snippet(batch["image"].to(device), list(refs.unbind(1)), batch["intrinsics"].to(device))
+    def from_batch(batch: dict, device: torch.device, memory_format: torch.memory_format = torch.contiguous_format
+                   ) -> Snippet:
+        """The batch's frames on ``device`` (in ``memory_format``) and its intrinsics."""
+        refs = [r.to(device).contiguous(memory_format=memory_format) for r in batch["ref_images"].unbind(1)]
+        tgt = batch["image"].to(device).contiguous(memory_format=memory_format)
+        return Snippet(tgt, refs, batch["intrinsics"].to(device))
 
 
 @dataclass

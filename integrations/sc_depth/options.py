@@ -90,6 +90,8 @@ class TrainOptions:
     stacked_depth: bool = option(False, "one depth-network call over the stacked target and reference frames "
                                  "(BatchNorm statistics then differ from the release's per-frame calls)",
                                  action="store_true")
+    channels_last: bool = option(False, "channels_last memory format for the networks and their inputs "
+                                 "(benchmarks/train_step.py measures its speed)", action="store_true")
     workers: int = option(0, "DataLoader workers", low=0, resumable=True)
     max_bad_steps: int = option(5, "stop after this many non-finite losses in a row", low=1, resumable=True)
     progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,

@@ -66,6 +66,9 @@ class Trainer:
         self.depth_net = DispResNet(opts.num_layers, opts.pretrained).to(self.device)
         self.pose_net = PoseResNet(18, opts.pose_weights).to(self.device)  # ResNet18, as released
         self.nets = (self.depth_net, self.pose_net)
+        self.memory_format = torch.channels_last if opts.channels_last else torch.contiguous_format
+        for net in self.nets:
+            net.to(memory_format=self.memory_format)
         self.optimizer = torch.optim.Adam([p for n in self.nets for p in n.parameters()], lr=opts.lr, betas=(0.9, 0.999))
         self.dp.broadcast(self.nets, with_parameters=True)  # every replica starts from rank 0's weights
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
@@ -113,8 +116,8 @@ class Trainer:
         for net in self.nets:
             net.train()
         buffers = [b.detach().clone() for net in self.nets for b in net.buffers()]  # to undo a skipped step
-        views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device), self.pipe, self.aug_generator,
-                           augment_refs=self.opts.augment_refs)
+        views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device, self.memory_format), self.pipe,
+                           self.aug_generator, augment_refs=self.opts.augment_refs)
         pred = self.predict(views)
         loss, terms = self.compute_losses(views, pred)
         self.optimizer.zero_grad(set_to_none=True)

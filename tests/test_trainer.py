@@ -160,7 +160,7 @@ def test_log_has_the_diagnostics_of_the_degenerate_phase(world, tmp_path):
     train(opts(world, run, aug="none", steps=2))
     for r in read_log(run):
         assert 0 < float(r["photo_frac"]) <= 1 and 0 < float(r["auto_frac"]) <= 1
-        assert float(r["t_norm"]) > 0 and np.isfinite(float(r["t_fwd"]))
+        assert float(r["t_norm"]) > 0 and np.isfinite(float(r["t_fwd"])) and np.isfinite(float(r["t_blind"]))
         assert 0.09 < float(r["depth_min"]) <= float(r["depth_med"]) <= float(r["depth_max"]) <= 100.01
 
 

@@ -31,7 +31,7 @@ from .runfiles import CsvLog, atomic_write, jsonish, read_checkpoint, rng_states
 # Step statistics, named once: loss terms, mask fractions, and the diagnostics of the degenerate
 # phase (docs/training.md): translation norm and forward component of the poses, target depth range.
 STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
-              "t_norm", "t_fwd", "depth_min", "depth_med", "depth_max")
+              "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
 LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
 VAL_FIELDS = ["step", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale"]  # val.csv
 
@@ -242,16 +242,22 @@ class Trainer:
 
 @torch.no_grad()
 def _diagnostics(pred: Predictions) -> list[Tensor]:
-    """t_norm, t_fwd, depth min / median / max of the target (see STEP_STATS).
+    """t_norm, t_fwd, t_blind, depth min / median / max of the target (see STEP_STATS).
 
-    ``t_fwd`` is half of tz(t -> t-1) - tz(t -> t+1): points come closer in the next frame of a camera
-    moving forward, so it is > 0 for forward motion, ~0 when the translation collapses; NaN with one ref.
+    Points come closer in the next frame of a camera moving forward, so tz(t -> t+1) < 0 < tz(t -> t-1).
+    ``t_fwd`` = (tz(t -> t-1) - tz(t -> t+1)) / 2 is the forward motion the pose net reads from the
+    order of its inputs (> 0 moving forward, ~0 when it collapses or ignores the order); ``t_blind`` =
+    (tz(t -> t-1) + tz(t -> t+1)) / 2 is the part that ignores the order (~0 for a pose net that uses
+    it; < 0 when it predicts "forward" for both refs). NaN without two refs.
     """
     t = torch.stack([p[:, :3] for p in pred.poses])  # (refs, B, 3)
     t_norm = t.norm(dim=-1).mean()
-    t_fwd = (t[0, :, 2] - t[-1, :, 2]).mean() / 2 if len(pred.poses) >= 2 else t_norm.new_tensor(float("nan"))
+    nan = t_norm.new_tensor(float("nan"))
+    two = len(pred.poses) >= 2
+    t_fwd = (t[0, :, 2] - t[-1, :, 2]).mean() / 2 if two else nan
+    t_blind = (t[0, :, 2] + t[-1, :, 2]).mean() / 2 if two else nan
     d = pred.depths[0][0].detach().float()
-    return [t_norm, t_fwd, d.min(), d.median(), d.max()]
+    return [t_norm, t_fwd, t_blind, d.min(), d.median(), d.max()]
 
 
 def _progress(opts: TrainOptions, rank: int, start: int):

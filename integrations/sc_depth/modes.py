@@ -119,8 +119,7 @@ def split_pipeline(pipe: augundo.Pipeline) -> tuple[augundo.Pipeline, augundo.Pi
     """(geometric ops, every other op) of ``pipe``, each as a pipeline with ``pipe``'s options."""
     geo = [t for t in pipe.transforms if isinstance(t, augundo.GeometricTransform)]
     rest = [t for t in pipe.transforms if not isinstance(t, augundo.GeometricTransform)]
-    return (augundo.Pipeline(geo, pipe.image_padding, pipe.scale_depth),
-            augundo.Pipeline(rest, pipe.image_padding, pipe.scale_depth))
+    return augundo.Pipeline(geo, **pipe.options), augundo.Pipeline(rest, **pipe.options)
 
 
 def _naive_views(snippet: Snippet, pipe: augundo.Pipeline, generator: torch.Generator) -> Views:

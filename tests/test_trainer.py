@@ -385,3 +385,47 @@ def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
     ckpt = torch.load(part / "last.pt", weights_only=False)
     assert ckpt["step"] == 4 and ckpt["world_size"] == 2 and len(ckpt["aug_rng"]) == 2
     assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently
+
+
+# ---------------------------------------------------------------- options
+
+
+def test_pose_net_gets_imagenet_weights_whatever_the_depth_encoder(world, tmp_path):
+    from integrations.sc_depth.model.resnet import resnet18, resnet50
+
+    r18, r50 = tmp_path / "r18.pt", tmp_path / "r50.pt"
+    torch.save(resnet18().state_dict(), r18)
+    torch.save(resnet50().state_dict(), r50)
+    base = ["--data", str(world), "--out", str(tmp_path / "r"), "--size", "64x96"]
+    with pytest.raises(SystemExit):  # ResNet50 weights cannot go into the ResNet18 pose net: say so
+        parse_train(base + ["--num-layers", "50", "--pretrained", str(r50)])
+    for argv, expected in ((["--pretrained", str(r18)], r18),
+                           (["--num-layers", "50", "--pretrained", str(r50), "--pose-pretrained", str(r18)], r18)):
+        o = parse_train(base + argv + ["--max-frames", "6", "--val-every", "0", "--batch-size", "1"])
+        t = Trainer(o)
+        conv1 = torch.load(expected, weights_only=True)["conv1.weight"]
+        got = t.pose_net.encoder.encoder.conv1.weight.detach()
+        assert torch.equal(got, torch.cat([conv1, conv1], 1) / 2)  # ImageNet conv1, repeated and halved
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "synth"])
+def test_every_option_shows_its_default_in_help(command, capsys):
+    from integrations.sc_depth.__main__ import main as cli
+
+    with pytest.raises(SystemExit):
+        cli([command, "--help"])
+    text = capsys.readouterr().out
+    options = [line.split()[0] for line in text.splitlines() if line.startswith("  --")]
+    assert len(options) > 5
+    blocks = text.split("\n  -")[1:]  # one block per option (help text may wrap)
+    missing = [b.split()[0] for b in blocks if not b.startswith("h") and "default:" not in " ".join(b.split())]
+    assert not missing, missing
+
+
+def test_python_m_integrations_world_renders(tmp_path):
+    out = tmp_path / "w"
+    proc = subprocess.run([sys.executable, "-m", "integrations.world", "--out", str(out), "--sequences", "1",
+                           "--frames", "3", "--size", "64x96", "--no-progress"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "seq_00" / "cam.txt").is_file() and (out / "world.json").is_file()

@@ -20,7 +20,7 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "jsonish"]
+__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "Checkpoints", "jsonish"]
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
@@ -50,7 +50,7 @@ def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) ->
     if p.stat().st_size == 0:
         raise ValueError(f"{p}: empty checkpoint file (a full disk or an interrupted copy?)")
     try:
-        # RNG states must stay on the CPU; weights_only=False: the file holds numpy RNG-free plain data
+        # on the CPU: RNG states must stay there; weights_only=False: options and RNG states are plain objects
         ckpt = torch.load(p, map_location="cpu", weights_only=False)
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, AttributeError,
             UnicodeDecodeError, IndexError, KeyError) as e:
@@ -113,3 +113,63 @@ class CsvLog:
         if self.active:
             with self.path.open("a", newline="") as f:
                 csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
+
+
+class Checkpoints:
+    """``last.pt`` / ``best.pt`` of one run: weights, optimiser, step, best abs_rel, every rank's RNG states.
+
+    Saving is collective under torchrun (the RNG states of every rank are gathered; rank 0 writes),
+    so that a resumed run, on the same number of processes, equals an uninterrupted one.
+
+    Args:
+        out: the run folder.
+        dp: the run's :class:`~.distributed.DataParallel`.
+        nets: ``{"depth_net": ..., "pose_net": ...}``.
+        optimizer: the run's optimiser.
+        generator: the augmentation generator of this rank.
+        options: the run's options (``asdict(TrainOptions)``), stored and compared on resume.
+    """
+
+    def __init__(self, out: Path, dp: Any, nets: dict[str, torch.nn.Module], optimizer: torch.optim.Optimizer,
+                 generator: torch.Generator, options: dict) -> None:
+        self.out, self.dp, self.nets, self.optimizer, self.generator = Path(out), dp, nets, optimizer, generator
+        self.options = options
+
+    def save(self, name: str, step: int, best: float, weights_only: bool = False) -> None:
+        """Write RUN/name atomically; ``weights_only`` keeps the weights, step, best and options."""
+        state = {**{k: n.state_dict() for k, n in self.nets.items()}, "step": step, "best_abs_rel": best,
+                 "options": self.options}
+        if not weights_only:
+            everyone = self.dp.gather_object(rng_states(self.generator))
+            rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
+            state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
+                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+        if self.dp.rank == 0:
+            atomic_write(self.out / name, lambda f: torch.save(state, f))
+
+    def load(self, path: Path, defaults: dict, resumable: frozenset[str]) -> tuple[int, float]:
+        """Restore a last.pt (this rank's RNG states); returns (step, best abs_rel).
+
+        Raises:
+            ValueError: the file is damaged, or its options differ from this run's (other than
+                ``resumable`` ones; an option missing from an older file counts as its default), or it
+                was written by another number of processes.
+        """
+        keys = (*self.nets, "optimizer", "step", "options", "aug_rng")
+        ckpt = read_checkpoint(path, keys)
+        changed = sorted(k for k, v in self.options.items()
+                         if k not in resumable and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
+        if changed:
+            raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
+        world_size = int(ckpt.get("world_size", 1))
+        if world_size != self.dp.world_size:
+            raise ValueError(f"--resume: {path} was written by {world_size} process(es), this run has "
+                             f"{self.dp.world_size}")
+        for k, net in self.nets.items():
+            net.load_state_dict(ckpt[k])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
+        set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
+        if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+        return int(ckpt["step"]), float(ckpt["best_abs_rel"])

@@ -26,14 +26,8 @@ from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
 from .modes import Snippet, Views, make_views
 from .options import TrainOptions, resumable_options
-from .runfiles import CsvLog, atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
-
-# Step statistics, named once: loss terms, mask fractions, and the diagnostics of the degenerate
-# phase (docs/training.md): translation norm and forward component of the poses, target depth range.
-STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
-              "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
-LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
-VAL_FIELDS = ["step", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale"]  # val.csv
+from .runfiles import Checkpoints, CsvLog
+from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
 
 
 @dataclass(frozen=True)
@@ -85,6 +79,8 @@ class Trainer:
         self.val_set = validation_frames(opts.data, opts.size, opts.val_frames) \
             if train_set is None and opts.val_every else None
         self.step, self.best, self.bad_in_a_row = 0, math.inf, 0
+        self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
+                                       self.optimizer, self.aug_generator, asdict(opts))
 
     # ------------------------------------------------------------------ one step (Eq. 3.8)
 
@@ -130,7 +126,7 @@ class Trainer:
         self.dp.broadcast(self.nets, with_parameters=False)  # BatchNorm statistics follow rank 0, as DDP's
         valid = pred.valids[0].float().mean() if pred.valids[0] is not None else loss.new_tensor(1.0)
         stats = torch.stack([loss.detach(), terms["photo"], terms["smooth"], terms["geometry"], valid,
-                             terms["photo_frac"], terms["auto_frac"], *_diagnostics(pred)])
+                             terms["photo_frac"], terms["auto_frac"], *diagnostics(pred.depths[0][0], pred.poses)])
         return dict(zip(STEP_STATS, self.dp.mean(stats).tolist()), skipped=0)
 
     def _skip(self, loss: Tensor, buffers: list[Tensor]) -> dict[str, float]:
@@ -162,36 +158,12 @@ class Trainer:
     # ------------------------------------------------------------------ checkpoints
 
     def save(self, name: str, weights_only: bool = False) -> None:
-        """Write RUN/name atomically; every rank calls it (RNG states are gathered), rank 0 writes."""
-        state = {"depth_net": self.depth_net.state_dict(), "pose_net": self.pose_net.state_dict(),
-                 "step": self.step, "best_abs_rel": self.best, "options": asdict(self.opts)}
-        if not weights_only:
-            everyone = self.dp.gather_object(rng_states(self.aug_generator))
-            rngs = everyone[0] if self.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
-            state.update(optimizer=self.optimizer.state_dict(), world_size=self.world_size, **rngs,
-                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
-        if self.rank == 0:
-            atomic_write(self.out / name, lambda f: torch.save(state, f))
+        """Write RUN/name atomically (:class:`.runfiles.Checkpoints`); every rank calls it."""
+        self.checkpoints.save(name, self.step, self.best, weights_only)
 
     def load(self, path: Path) -> None:
         """Continue from a last.pt: weights, optimiser, step, every RNG state (this rank's)."""
-        ckpt = read_checkpoint(path, ("depth_net", "pose_net", "optimizer", "step", "options", "aug_rng"))
-        defaults = asdict(TrainOptions())  # an option added after the run was written had its default
-        changed = sorted(k for k, v in asdict(self.opts).items()
-                         if k not in self.RESUMABLE and jsonish(ckpt["options"].get(k, defaults[k])) != jsonish(v))
-        if changed:
-            raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
-        if int(ckpt.get("world_size", 1)) != self.world_size:
-            raise ValueError(f"--resume: {path} was written by {ckpt.get('world_size', 1)} process(es), "
-                             f"this run has {self.world_size}")
-        self.depth_net.load_state_dict(ckpt["depth_net"])
-        self.pose_net.load_state_dict(ckpt["pose_net"])
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.step, self.best = int(ckpt["step"]), float(ckpt["best_abs_rel"])
-        pick = (lambda v: v[self.rank]) if self.world_size > 1 else (lambda v: v)
-        set_rng_states(self.aug_generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
-        if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+        self.step, self.best = self.checkpoints.load(path, asdict(TrainOptions()), self.RESUMABLE)
 
     # ------------------------------------------------------------------ the loop
 
@@ -238,26 +210,6 @@ class Trainer:
             bar.close()
         self.dp.check_replicas(self.nets, self.device)
         return self.out
-
-
-@torch.no_grad()
-def _diagnostics(pred: Predictions) -> list[Tensor]:
-    """t_norm, t_fwd, t_blind, depth min / median / max of the target (see STEP_STATS).
-
-    Points come closer in the next frame of a camera moving forward, so tz(t -> t+1) < 0 < tz(t -> t-1).
-    ``t_fwd`` = (tz(t -> t-1) - tz(t -> t+1)) / 2 is the forward motion the pose net reads from the
-    order of its inputs (> 0 moving forward, ~0 when it collapses or ignores the order); ``t_blind`` =
-    (tz(t -> t-1) + tz(t -> t+1)) / 2 is the part that ignores the order (~0 for a pose net that uses
-    it; < 0 when it predicts "forward" for both refs). NaN without two refs.
-    """
-    t = torch.stack([p[:, :3] for p in pred.poses])  # (refs, B, 3)
-    t_norm = t.norm(dim=-1).mean()
-    nan = t_norm.new_tensor(float("nan"))
-    two = len(pred.poses) >= 2
-    t_fwd = (t[0, :, 2] - t[-1, :, 2]).mean() / 2 if two else nan
-    t_blind = (t[0, :, 2] + t[-1, :, 2]).mean() / 2 if two else nan
-    d = pred.depths[0][0].detach().float()
-    return [t_norm, t_fwd, t_blind, d.min(), d.median(), d.max()]
 
 
 def _progress(opts: TrainOptions, rank: int, start: int):

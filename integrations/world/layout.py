@@ -18,6 +18,7 @@ nearest neighbour (never mixing depths across an edge; 0 stays "invalid").
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,7 +94,9 @@ def _read_intrinsics(path: Path) -> np.ndarray:
         raise FileNotFoundError(f"{path} not found: every scene folder needs its 3x3 intrinsics in cam.txt")
     text = _read_text(path, "a 3x3 intrinsics matrix")
     try:
-        values = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=1).ravel()
+        with warnings.catch_warnings():  # an empty file is reported below, not as a numpy warning
+            warnings.simplefilter("ignore", UserWarning)
+            values = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=1).ravel()
     except ValueError as err:
         raise ValueError(f"{path} is malformed: expected a 3x3 matrix of numbers ({err})") from None
     if values.size != 9 or not np.all(np.isfinite(values)):
@@ -107,7 +110,9 @@ def _read_intrinsics(path: Path) -> np.ndarray:
 def _read_poses(path: Path, n: int) -> np.ndarray:
     text = _read_text(path, "12 numbers a line")
     try:
-        rows = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            rows = np.loadtxt(text.splitlines(), dtype=np.float64, ndmin=2)
     except ValueError as err:
         raise ValueError(f"{path} is malformed: expected 12 numbers a line ({err})") from None
     if rows.size == 0:

@@ -1,0 +1,42 @@
+"""The statistics of one training step, named once: the columns of log.csv and val.csv.
+
+Beside the loss terms and the mask fractions, ``log.csv`` carries the diagnostics of the degenerate
+early phase (docs/training.md): the predicted translation's norm, its forward component read from
+the order of the frames (``t_fwd``) and the part that ignores the order (``t_blind``), and the
+target depth's range.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics"]
+
+STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
+              "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
+LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
+VAL_FIELDS = ["step", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale"]  # val.csv
+
+
+@torch.no_grad()
+def diagnostics(depth: Tensor, poses: list[Tensor]) -> list[Tensor]:
+    """t_norm, t_fwd, t_blind, depth min / median / max of a step (see STEP_STATS).
+
+    Args:
+        depth: (B, 1, H, W) the target depth (finest scale, undone).
+        poses: per ref (t-1, t+1), the (B, 6) target -> ref poses.
+
+    Points come closer in the next frame of a camera moving forward, so tz(t -> t+1) < 0 < tz(t -> t-1).
+    ``t_fwd`` = (tz(t -> t-1) - tz(t -> t+1)) / 2 is the forward motion the pose net reads from the
+    order of its inputs (> 0 moving forward, ~0 when it collapses or ignores the order); ``t_blind`` =
+    (tz(t -> t-1) + tz(t -> t+1)) / 2 is the part that ignores the order (~0 for a pose net that uses
+    it; < 0 when it predicts "forward" for both refs). NaN without two refs.
+    """
+    t = torch.stack([p[:, :3] for p in poses])  # (refs, B, 3)
+    t_norm = t.norm(dim=-1).mean()
+    nan = t_norm.new_tensor(float("nan"))
+    two = len(poses) >= 2
+    t_fwd = (t[0, :, 2] - t[-1, :, 2]).mean() / 2 if two else nan
+    t_blind = (t[0, :, 2] + t[-1, :, 2]).mean() / 2 if two else nan
+    d = depth.detach().float()
+    return [t_norm, t_fwd, t_blind, d.min(), d.median(), d.max()]

@@ -15,8 +15,8 @@ Each mode gets its own Trainer (same seed, same initial weights) and the same ba
 frames; modes are interleaved repeat by repeat, in a rotating order, so machine noise hits all of
 them alike, and medians are reported. A step is the trainer's real ``train_step``: views, depth of 3 frames,
 undo (augundo), 4 pose passes, Eq. 3.8, backward, Adam. The augundo share times, on the same
-batch, what augundo adds to a step: augmenting the 3B depth-net inputs and undoing the 3B
-depth maps.
+batch, what augundo adds to a step: augmenting the depth-net inputs and undoing their depth maps
+(the B targets by default; 3B frames with ``--augment-refs yes``, as the BENCHMARKS.md figure was measured).
 """
 from __future__ import annotations
 
@@ -141,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def augundo_overhead():
         t = trainers["augundo"]
-        views = make_views("augundo", Snippet.from_batch(batch, t.device), t.pipe, t.aug_generator)
+        views = make_views("augundo", Snippet.from_batch(batch, t.device), t.pipe, t.aug_generator,
+                           augment_refs=t.opts.augment_refs)
         b = args.batch_size
         depths = [[torch.rand(b, 1, *args.size, device=t.device)] for _ in range(3)]
         views.undo(depths)

@@ -57,7 +57,7 @@ def test_none_mode_is_identity():
 def test_augundo_mode_augments_depth_inputs_only_and_undoes():
     s = _snippet()
     pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
-    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0))
+    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0), augment_refs=True)
     assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
     assert all(torch.equal(a, r.flip(-1)) for a, r in zip(v.depth_in.refs, s.refs))
     assert v.pose_in is s and v.loss is s  # pose net and loss see the original frames and K
@@ -69,7 +69,7 @@ def test_augundo_mode_augments_depth_inputs_only_and_undoes():
 
 def test_augundo_mode_draws_each_frame_independently():
     s = _snippet(4)
-    v = make_views("augundo", s, augundo.preset("kitti-mono"), torch.Generator().manual_seed(3))
+    v = make_views("augundo", s, augundo.preset("kitti-mono"), torch.Generator().manual_seed(3), augment_refs=True)
     m = v.record.matrix.view(3, 4, 3, 3)  # [tgt, ref0, ref1] x batch
     assert not torch.allclose(m[0], m[1]) and not torch.allclose(m[0], m[2])
 

@@ -10,7 +10,7 @@ mode      depth-net input       pose-net input      loss frames / K
 none      original              original            original
 standard  SC-Depth flip+scale   same as depth net   augmented snippet, updated K
 naive     preset, whole snippet same as depth net   geometric ops only, augmented K
-augundo   preset, every frame   original            original (depth undone, masked)
+augundo   preset, target (+refs) original            original (depth undone, masked)
 ========  ====================  ==================  =====================================
 
 ``standard`` and ``naive`` augment the whole snippet with one set of parameters and treat a
@@ -144,7 +144,7 @@ def _naive_views(snippet: Snippet, pipe: augundo.Pipeline, generator: torch.Gene
 
 
 def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator, *,
-               augment_refs: bool = True) -> Views:
+               augment_refs: bool = False) -> Views:
     """Build the networks' and the loss's views of ``snippet`` for ``mode``.
 
     ``augment_refs`` (augundo only): augment the reference frames' depth-net inputs too, each

@@ -16,9 +16,12 @@ from typing import Any, Callable
 from ..args import csv_arg, size_arg, yes_no_arg
 
 __all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "parse_size", "resumable_options",
-           "read_config"]
+           "read_config", "LEGACY_DEFAULTS"]
 
 AUG_MODES = ("none", "standard", "naive", "augundo")
+# What an option meant in runs written before it existed, where that differs from today's default
+# (a run folder's config.json / checkpoint without the key): refs were augmented before --augment-refs.
+LEGACY_DEFAULTS = {"augment_refs": True}
 parse_size = size_arg  # ``type=`` for ``--size HxW`` (argparse reports its message); kept for old imports
 
 
@@ -56,8 +59,9 @@ class TrainOptions:
     preset: str = option("kitti-mono", "augundo preset for naive/augundo")
     disable: list[str] = option(help="paper codes to disable, e.g. ROT,TRN", factory=list, type=csv_arg,
                                 metavar="CODES")
-    augment_refs: bool = option(True, "augundo: augment the reference frames' depth-net inputs too (yes), or only "
-                                "the target's as in AugUndo's Algorithm 1 (no)", type=yes_no_arg, metavar="yes|no")
+    augment_refs: bool = option(False, "augundo: augment the reference frames' depth-net inputs too (yes), or only "
+                                "the target's as in AugUndo's Algorithm 1 (no; docs/training.md has the measurement)",
+                                type=yes_no_arg, metavar="yes|no")
     steps: int = option(1000, "total optimisation steps", low=1, resumable=True)
     batch_size: int = option(4, "snippets per step (per process under torchrun)", low=1)
     size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32", type=size_arg, metavar="HxW")
@@ -150,6 +154,7 @@ def read_config(path: str | Path) -> dict:
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"{p}: unknown options {', '.join(unknown)}")
+    data = {**LEGACY_DEFAULTS, **data}
     if "size" in data:
         data["size"] = tuple(data["size"])
     return data

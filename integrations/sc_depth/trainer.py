@@ -25,7 +25,7 @@ from .metrics import depth_metrics
 from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
 from .modes import Snippet, Views, make_views
-from .options import TrainOptions, resumable_options
+from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
 from .runfiles import Checkpoints, CsvLog
 from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
 
@@ -163,7 +163,8 @@ class Trainer:
 
     def load(self, path: Path) -> None:
         """Continue from a last.pt: weights, optimiser, step, every RNG state (this rank's)."""
-        self.step, self.best = self.checkpoints.load(path, asdict(TrainOptions()), self.RESUMABLE)
+        defaults = {**asdict(TrainOptions()), **LEGACY_DEFAULTS}  # for options newer than the run
+        self.step, self.best = self.checkpoints.load(path, defaults, self.RESUMABLE)
 
     # ------------------------------------------------------------------ the loop
 

@@ -116,3 +116,15 @@ def test_config_gives_the_runs_options_as_defaults(run, tmp_path):
     opts = parse_train(["--config", str(run / "config.json"), "--out", str(tmp_path / "new"), "--steps", "7"])
     assert opts.size == (64, 96) and opts.max_frames == 6 and opts.steps == 7  # the run's, then the flag's
     assert opts.out == str(tmp_path / "new") and not opts.resume
+
+
+def test_a_config_from_before_augment_refs_keeps_augmented_refs(run, tmp_path):
+    import json
+
+    from integrations.sc_depth.options import parse_train
+
+    old = json.loads((run / "config.json").read_text())
+    del old["augment_refs"]  # written before the option existed: the refs were augmented then
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert parse_train(["--config", str(tmp_path / "config.json"), "--out", str(tmp_path / "n")]).augment_refs
+    assert not parse_train(["--data", old["data"], "--out", str(tmp_path / "m")]).augment_refs  # today's default

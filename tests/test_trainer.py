@@ -11,22 +11,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import make_batch
 
 import augundo
 from integrations.sc_depth import evaluate as ev
+from integrations.sc_depth.cli import main as train_main
 from integrations.sc_depth.modes import Snippet, make_views, sc_depth_standard_matrix
 from integrations.sc_depth.options import TrainOptions, parse_train
-from integrations.sc_depth.trainer import Trainer, main as train_main, train
-from integrations.sc_depth.world import render_world
+from integrations.sc_depth.trainer import Trainer, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 96)
 
 
-@pytest.fixture(scope="session")
-def world(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("trainer") / "world"
-    return render_world(out, sequences=3, frames=12, size=SIZE, seed=5, moving_objects=1, progress=False)
+@pytest.fixture
+def world(tiny_world: Path) -> Path:
+    return tiny_world  # tests/conftest.py: 3 sequences of 12 frames at 64x224, trained here at 64x96
 
 
 def opts(world: Path, out: Path, **kw) -> TrainOptions:
@@ -45,9 +45,7 @@ def read_log(run: Path) -> list[dict]:
 
 
 def _snippet(b: int = 2) -> Snippet:
-    g = torch.Generator().manual_seed(0)
-    k = torch.tensor([[50.0, 0, 47.5], [0, 50.0, 31.5], [0, 0, 1]]).repeat(b, 1, 1)
-    return Snippet(torch.rand(b, 3, *SIZE, generator=g), [torch.rand(b, 3, *SIZE, generator=g) for _ in range(2)], k)
+    return Snippet.from_batch(make_batch(b, SIZE), torch.device("cpu"))
 
 
 def test_none_mode_is_identity():
@@ -59,7 +57,7 @@ def test_none_mode_is_identity():
 def test_augundo_mode_augments_depth_inputs_only_and_undoes():
     s = _snippet()
     pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
-    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0))
+    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0), augment_refs=True)
     assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
     assert all(torch.equal(a, r.flip(-1)) for a, r in zip(v.depth_in.refs, s.refs))
     assert v.pose_in is s and v.loss is s  # pose net and loss see the original frames and K
@@ -71,21 +69,34 @@ def test_augundo_mode_augments_depth_inputs_only_and_undoes():
 
 def test_augundo_mode_draws_each_frame_independently():
     s = _snippet(4)
-    v = make_views("augundo", s, augundo.preset("kitti-mono"), torch.Generator().manual_seed(3))
+    v = make_views("augundo", s, augundo.preset("kitti-mono"), torch.Generator().manual_seed(3), augment_refs=True)
     m = v.record.matrix.view(3, 4, 3, 3)  # [tgt, ref0, ref1] x batch
     assert not torch.allclose(m[0], m[1]) and not torch.allclose(m[0], m[2])
 
 
-def test_naive_mode_shares_parameters_over_the_snippet_and_uses_augmented_k():
+def test_naive_mode_shares_geometry_over_the_snippet_and_keeps_colour_out_of_the_loss():
     s = _snippet()
     pipe = augundo.Pipeline([augundo.Rotate((10, 10), p=1.0), augundo.Brightness((0.5, 0.5), p=1.0)])
     v = make_views("naive", s, pipe, torch.Generator().manual_seed(0))
-    out, record = pipe({"image": s.tgt, "intrinsics": s.K}, generator=torch.Generator().manual_seed(0))
-    assert v.depth_in is v.pose_in is v.loss and v.record is None  # nothing is undone
-    assert torch.equal(v.loss.tgt, out["image"])
-    assert torch.equal(v.loss.refs[0], pipe.replay({"image": s.refs[0]}, record)["image"])  # same params
+    geo = augundo.Pipeline([augundo.Rotate((10, 10), p=1.0)])
+    out, record = geo({"image": s.tgt, "intrinsics": s.K}, generator=torch.Generator().manual_seed(0))
+    assert v.depth_in is v.pose_in and v.record is None  # nothing is undone
+    assert torch.equal(v.loss.tgt, out["image"])  # the loss sees the geometric ops only
+    assert torch.equal(v.loss.refs[0], geo.replay({"image": s.refs[0]}, record)["image"])  # same draw
     assert torch.allclose(v.loss.K, out["intrinsics"])  # the augmented (rotated) K, no flip here
     assert not torch.allclose(v.loss.K, s.K)
+    dimmed = geo.replay({"image": s.tgt * 0.5}, record)["image"]  # brightness 0.5 on the network's inputs
+    torch.testing.assert_close(v.depth_in.tgt, dimmed)
+
+
+def test_naive_contrast_uses_one_mean_per_snippet():
+    s = _snippet()
+    s = Snippet(s.tgt * 0.5, [s.tgt * 0.5 + 0.3, s.refs[1]], s.K)  # frames with different means
+    v = make_views("naive", s, augundo.Pipeline([augundo.Contrast((0.5, 0.5), p=1.0)]),
+                   torch.Generator().manual_seed(0))
+    # x' = c x + (1 - c) m: with one m for the snippet, differences between frames scale by c exactly
+    torch.testing.assert_close(v.depth_in.refs[0] - v.depth_in.tgt, 0.5 * (s.refs[0] - s.tgt))
+    assert torch.equal(v.loss.tgt, s.tgt) and torch.equal(v.loss.refs[0], s.refs[0])
 
 
 def test_standard_mode_matrix_is_flip_scale_crop_and_k_keeps_fx_positive():
@@ -123,6 +134,46 @@ def test_every_mode_trains_and_writes_its_run(world, tmp_path, mode):
         assert all(0 < f <= 1 for f in fractions) and min(fractions) < 1
     else:
         assert fractions == [1.0, 1.0]
+
+
+def test_undo_costs_the_photometric_term_no_more_than_its_own_invalid_pixels(world, tmp_path):
+    """Same batch, same initial weights: augundo's photo_frac >= valid_frac x none's photo_frac - 0.03.
+
+    The photometric residual needs only the target depth, the pose and the original reference, so
+    an invalid *reference* depth must not remove target pixels from the photometric mean.
+    """
+    kw = dict(steps=1, batch_size=4, preset="kitti-mono")
+    none = Trainer(opts(world, tmp_path / "none", aug="none", **kw))
+    aug = Trainer(opts(world, tmp_path / "aug", aug="augundo", **kw))
+    batches = none.batches()
+    for _ in range(3):
+        batch = next(batches)
+        s_none, s_aug = none.train_step(batch), aug.train_step(batch)
+        assert s_none["valid_frac"] == 1.0 and 0 < s_aug["valid_frac"] < 1
+        assert s_aug["photo_frac"] >= s_aug["valid_frac"] * s_none["photo_frac"] - 0.03, (s_aug, s_none)
+        for net in ("depth_net", "pose_net"):  # next batch: the same weights again
+            getattr(aug, net).load_state_dict(getattr(none, net).state_dict())
+
+
+def test_log_has_the_diagnostics_of_the_degenerate_phase(world, tmp_path):
+    run = tmp_path / "diag"
+    train(opts(world, run, aug="none", steps=2))
+    for r in read_log(run):
+        assert 0 < float(r["photo_frac"]) <= 1 and 0 < float(r["auto_frac"]) <= 1
+        assert float(r["t_norm"]) > 0 and np.isfinite(float(r["t_fwd"])) and np.isfinite(float(r["t_blind"]))
+        assert 0.09 < float(r["depth_min"]) <= float(r["depth_med"]) <= float(r["depth_max"]) <= 100.01
+
+
+def test_augundo_without_ref_augmentation_augments_only_the_target():
+    s = _snippet()
+    pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
+    v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0), augment_refs=False)
+    assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
+    assert all(a is r for a, r in zip(v.depth_in.refs, s.refs))  # references go in as they are
+    depths = [[f[:, :1] + 1] for f in (v.depth_in.tgt, *v.depth_in.refs)]
+    undone, valid = v.undo(depths)
+    assert torch.equal(undone[0][0], s.tgt[:, :1] + 1) and bool(valid[0].all())
+    assert valid[1:] == [None, None] and undone[1][0] is depths[1][0]
 
 
 def test_training_changes_the_weights(world, tmp_path):
@@ -334,3 +385,47 @@ def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
     ckpt = torch.load(part / "last.pt", weights_only=False)
     assert ckpt["step"] == 4 and ckpt["world_size"] == 2 and len(ckpt["aug_rng"]) == 2
     assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently
+
+
+# ---------------------------------------------------------------- options
+
+
+def test_pose_net_gets_imagenet_weights_whatever_the_depth_encoder(world, tmp_path):
+    from integrations.sc_depth.model.resnet import resnet18, resnet50
+
+    r18, r50 = tmp_path / "r18.pt", tmp_path / "r50.pt"
+    torch.save(resnet18().state_dict(), r18)
+    torch.save(resnet50().state_dict(), r50)
+    base = ["--data", str(world), "--out", str(tmp_path / "r"), "--size", "64x96"]
+    with pytest.raises(SystemExit):  # ResNet50 weights cannot go into the ResNet18 pose net: say so
+        parse_train(base + ["--num-layers", "50", "--pretrained", str(r50)])
+    for argv, expected in ((["--pretrained", str(r18)], r18),
+                           (["--num-layers", "50", "--pretrained", str(r50), "--pose-pretrained", str(r18)], r18)):
+        o = parse_train(base + argv + ["--max-frames", "6", "--val-every", "0", "--batch-size", "1"])
+        t = Trainer(o)
+        conv1 = torch.load(expected, weights_only=True)["conv1.weight"]
+        got = t.pose_net.encoder.encoder.conv1.weight.detach()
+        assert torch.equal(got, torch.cat([conv1, conv1], 1) / 2)  # ImageNet conv1, repeated and halved
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "synth"])
+def test_every_option_shows_its_default_in_help(command, capsys):
+    from integrations.sc_depth.__main__ import main as cli
+
+    with pytest.raises(SystemExit):
+        cli([command, "--help"])
+    text = capsys.readouterr().out
+    options = [line.split()[0] for line in text.splitlines() if line.startswith("  --")]
+    assert len(options) > 5
+    blocks = text.split("\n  -")[1:]  # one block per option (help text may wrap)
+    missing = [b.split()[0] for b in blocks if not b.startswith("h") and "default:" not in " ".join(b.split())]
+    assert not missing, missing
+
+
+def test_python_m_integrations_world_renders(tmp_path):
+    out = tmp_path / "w"
+    proc = subprocess.run([sys.executable, "-m", "integrations.world", "--out", str(out), "--sequences", "1",
+                           "--frames", "3", "--size", "64x96", "--no-progress"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "seq_00" / "cam.txt").is_file() and (out / "world.json").is_file()

@@ -9,8 +9,8 @@ mode      depth-net input       pose-net input      loss frames / K
 ========  ====================  ==================  =====================================
 none      original              original            original
 standard  SC-Depth flip+scale   same as depth net   augmented snippet, updated K
-naive     preset, whole snippet same as depth net   augmented snippet, augmented K
-augundo   preset, every frame   original            original (depth undone, masked)
+naive     preset, whole snippet same as depth net   geometric ops only, augmented K
+augundo   preset, target (+refs) original            original (depth undone, masked)
 ========  ====================  ==================  =====================================
 
 ``standard`` and ``naive`` augment the whole snippet with one set of parameters and treat a
@@ -39,9 +39,12 @@ class Snippet:
     K: torch.Tensor
 
     @staticmethod
-    def from_batch(batch: dict, device: torch.device) -> "Snippet":
-        refs = batch["ref_images"].to(device)
-        return Snippet(batch["image"].to(device), list(refs.unbind(1)), batch["intrinsics"].to(device))
+    def from_batch(batch: dict, device: torch.device, memory_format: torch.memory_format = torch.contiguous_format
+                   ) -> Snippet:
+        """The batch's frames on ``device`` (in ``memory_format``) and its intrinsics."""
+        refs = [r.to(device).contiguous(memory_format=memory_format) for r in batch["ref_images"].unbind(1)]
+        tgt = batch["image"].to(device).contiguous(memory_format=memory_format)
+        return Snippet(tgt, refs, batch["intrinsics"].to(device))
 
 
 @dataclass
@@ -51,23 +54,30 @@ class Views:
     depth_in: Snippet  # the depth network's inputs (K unused)
     pose_in: Snippet  # the pose network's inputs (K unused)
     loss: Snippet  # frames and K of the loss
-    record: augundo.Record | None = None  # augundo: record of the stacked [tgt, *refs] augmentation
+    record: augundo.Record | None = None  # augundo: record of the stacked [tgt, *refs] (or [tgt]) augmentation
+    augmented_frames: int = 0  # augundo: how many leading frames (tgt, then refs) the record covers
 
     def undo(self, depths: list[list[torch.Tensor]]) -> tuple[list[list[torch.Tensor]], list[torch.Tensor | None]]:
-        """augundo: warp every frame's depth scales back; returns (depths, validity per frame).
+        """augundo: warp the augmented frames' depth scales back; returns (depths, validity per frame).
+
+        Frames the record does not cover (the refs with ``--augment-refs no``) pass through with
+        validity ``None`` (all valid).
 
         Args:
             depths: per frame (tgt first, then refs), the list of depth scales (B,1,h,w).
         """
         if self.record is None:
             return depths, [None] * len(depths)
-        n = len(depths)
+        n = self.augmented_frames or len(depths)
+        rest = [list(d) for d in depths[n:]]
+        depths = depths[:n]
         undone_scales, valid = [], None
         for s in range(len(depths[0])):
             out, v = self.record.undo(torch.cat([d[s] for d in depths]))
             undone_scales.append(out.chunk(n))
             valid = v.chunk(n) if s == 0 else valid
-        return [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)], list(valid)
+        undone = [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)]
+        return undone + rest, list(valid) + [None] * len(rest)
 
 
 def _mirror_world(k: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
@@ -105,8 +115,41 @@ def _warp_snippet(snippet: Snippet, matrix: torch.Tensor) -> Snippet:
     return Snippet(out["image"], list(out["refs"].unbind(1)), _mirror_world(out["intrinsics"], matrix))
 
 
-def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator) -> Views:
-    """Build the networks' and the loss's views of ``snippet`` for ``mode``."""
+def split_pipeline(pipe: augundo.Pipeline) -> tuple[augundo.Pipeline, augundo.Pipeline]:
+    """(geometric ops, every other op) of ``pipe``, each as a pipeline with ``pipe``'s options."""
+    geo = [t for t in pipe.transforms if isinstance(t, augundo.GeometricTransform)]
+    rest = [t for t in pipe.transforms if not isinstance(t, augundo.GeometricTransform)]
+    return augundo.Pipeline(geo, **pipe.options), augundo.Pipeline(rest, **pipe.options)
+
+
+def _naive_views(snippet: Snippet, pipe: augundo.Pipeline, generator: torch.Generator) -> Views:
+    """Supplement Tables 8-9, "+ Naive Geo Aug": one geometric draw for the whole snippet, nothing undone.
+
+    The geometric ops move every frame and K, and the loss compares those frames. The colour and
+    occlusion ops change only the networks' inputs, as in every standard pipeline: they run on the
+    snippet stacked into one tall image per sample (B, 3, n H, W), so contrast blends with one mean
+    per snippet and each frame gets the same colours, then the geometric draw is replayed on them.
+    """
+    geo, colour = split_pipeline(pipe)
+    n, h = 1 + len(snippet.refs), snippet.tgt.shape[-2]
+    out, record = geo({"image": snippet.tgt, "intrinsics": snippet.K}, generator=generator)
+    refs = [geo.replay({"image": r}, record)["image"] for r in snippet.refs]  # same draw, whole snippet
+    loss = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
+    if not colour.transforms:
+        return Views(loss, loss, loss)
+    tall, _ = colour({"image": torch.cat([snippet.tgt, *snippet.refs], dim=2)}, generator=generator)
+    frames = [geo.replay({"image": f}, record)["image"] for f in tall["image"].split(h, dim=2)]
+    net_in = Snippet(frames[0], frames[1:n], loss.K)
+    return Views(net_in, net_in, loss)
+
+
+def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, generator: torch.Generator, *,
+               augment_refs: bool = False) -> Views:
+    """Build the networks' and the loss's views of ``snippet`` for ``mode``.
+
+    ``augment_refs`` (augundo only): augment the reference frames' depth-net inputs too, each
+    independently (True), or only the target's, as AugUndo's Algorithm 1 does (False).
+    """
     if mode == "none":
         return Views(snippet, snippet, snippet)
     if mode == "standard":
@@ -116,13 +159,13 @@ def make_views(mode: str, snippet: Snippet, pipe: augundo.Pipeline | None, gener
     if pipe is None:
         raise ValueError(f"mode {mode!r} needs an augundo pipeline")
     if mode == "naive":
-        out, record = pipe({"image": snippet.tgt, "intrinsics": snippet.K}, generator=generator)
-        refs = [pipe.replay({"image": r}, record)["image"] for r in snippet.refs]  # same params, whole snippet
-        aug = Snippet(out["image"], refs, _mirror_world(out["intrinsics"], record.matrix))
-        return Views(aug, aug, aug)
+        return _naive_views(snippet, pipe, generator)
     if mode == "augundo":
+        if not augment_refs:  # Algorithm 1: only I_t is augmented
+            out, record = pipe({"image": snippet.tgt}, generator=generator)
+            return Views(Snippet(out["image"], snippet.refs, snippet.K), snippet, snippet, record, 1)
         frames = torch.cat([snippet.tgt, *snippet.refs])  # every depth-net input augmented independently
         out, record = pipe({"image": frames}, generator=generator)
         parts = out["image"].chunk(1 + len(snippet.refs))
-        return Views(Snippet(parts[0], list(parts[1:]), snippet.K), snippet, snippet, record)
+        return Views(Snippet(parts[0], list(parts[1:]), snippet.K), snippet, snippet, record, 1 + len(snippet.refs))
     raise ValueError(f"unknown augmentation mode {mode!r}")

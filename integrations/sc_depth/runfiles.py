@@ -1,0 +1,175 @@
+"""The files of a run folder: checkpoints with every RNG state, atomic writes, and the CSV logs.
+
+- :func:`atomic_write`: temp file beside the target, fsync, rename (a crash never leaves half a file).
+- :func:`read_checkpoint`: ``torch.load`` that names the file and what is wrong with it when it is
+  truncated, empty or not a checkpoint (a full disk or a copy cut short), instead of a pickle traceback.
+- :func:`rng_states` / :func:`set_rng_states`: the augmentation generator and torch's CPU RNG.
+- :class:`CsvLog`: ``log.csv`` / ``val.csv`` with a ``step`` column; rows past a checkpoint are dropped on resume.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import pickle
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+
+__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "Checkpoints", "jsonish"]
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
+    """``write(binary file)`` into a temp file beside ``path``, fsync, rename over ``path``."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)  # atomic: a crash never leaves a half-written file
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) -> dict:
+    """Load a checkpoint on the CPU; ValueError naming ``path`` if it is damaged or not one of ours.
+
+    Args:
+        path: a ``last.pt`` / ``best.pt``.
+        keys: entries the checkpoint must have.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such checkpoint")
+    if p.stat().st_size == 0:
+        raise ValueError(f"{p}: empty checkpoint file (a full disk or an interrupted copy?)")
+    try:
+        # on the CPU: RNG states must stay there; weights_only=False: options and RNG states are plain objects
+        ckpt = torch.load(p, map_location="cpu", weights_only=False)
+    except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, AttributeError,
+            UnicodeDecodeError, IndexError, KeyError) as e:
+        raise ValueError(f"{p}: damaged or not a PyTorch checkpoint (truncated file?): "
+                         f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in keys):
+        have = sorted(ckpt) if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise ValueError(f"{p}: not an SC-Depth run checkpoint (needs {', '.join(keys)}; has {have})")
+    return ckpt
+
+
+def rng_states(generator: torch.Generator) -> dict:
+    """This process's RNG states: the augmentation generator and torch's CPU RNG."""
+    return {"aug_rng": generator.get_state(), "torch_rng": torch.get_rng_state()}
+
+
+def set_rng_states(generator: torch.Generator, states: dict) -> None:
+    generator.set_state(states["aug_rng"])
+    torch.set_rng_state(states["torch_rng"])
+
+
+def jsonish(v: Any) -> Any:
+    """A value as it is stored in config.json (tuples become lists)."""
+    return json.loads(json.dumps(v))
+
+
+class CsvLog:
+    """A CSV log with a ``step`` column, written by one process (``active``)."""
+
+    def __init__(self, path: Path, active: bool, fields: list[str]) -> None:
+        self.path, self.active, self.fields = Path(path), active, list(fields)
+
+    def start(self) -> None:
+        if self.active:
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(self.fields)
+
+    def truncate_after(self, step: int) -> None:
+        """Keep the rows up to ``step`` (a resumed run logs each step once); atomic."""
+        if not self.active:
+            return
+        if not self.path.exists():
+            return self.start()
+        try:
+            with self.path.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+        except (KeyError, ValueError, TypeError, UnicodeDecodeError, csv.Error) as e:
+            raise ValueError(f"{self.path}: damaged log, cannot resume it ({type(e).__name__}: {e})") from None
+
+        def write(f: IO[bytes]) -> None:
+            text = io.StringIO()
+            w = csv.DictWriter(text, self.fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+            f.write(text.getvalue().encode())
+
+        atomic_write(self.path, write)  # a crash here never loses the log
+
+    def write(self, row: dict) -> None:
+        if self.active:
+            with self.path.open("a", newline="") as f:
+                csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
+
+
+class Checkpoints:
+    """``last.pt`` / ``best.pt`` of one run: weights, optimiser, step, best abs_rel, every rank's RNG states.
+
+    Saving is collective under torchrun (the RNG states of every rank are gathered; rank 0 writes),
+    so that a resumed run, on the same number of processes, equals an uninterrupted one.
+
+    Args:
+        out: the run folder.
+        dp: the run's :class:`~.distributed.DataParallel`.
+        nets: ``{"depth_net": ..., "pose_net": ...}``.
+        optimizer: the run's optimiser.
+        generator: the augmentation generator of this rank.
+        options: the run's options (``asdict(TrainOptions)``), stored and compared on resume.
+    """
+
+    def __init__(self, out: Path, dp: Any, nets: dict[str, torch.nn.Module], optimizer: torch.optim.Optimizer,
+                 generator: torch.Generator, options: dict) -> None:
+        self.out, self.dp, self.nets, self.optimizer, self.generator = Path(out), dp, nets, optimizer, generator
+        self.options = options
+
+    def save(self, name: str, step: int, best: float, weights_only: bool = False) -> None:
+        """Write RUN/name atomically; ``weights_only`` keeps the weights, step, best and options."""
+        state = {**{k: n.state_dict() for k, n in self.nets.items()}, "step": step, "best_abs_rel": best,
+                 "options": self.options}
+        if not weights_only:
+            everyone = self.dp.gather_object(rng_states(self.generator))
+            rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
+            state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
+                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+        if self.dp.rank == 0:
+            atomic_write(self.out / name, lambda f: torch.save(state, f))
+
+    def load(self, path: Path, defaults: dict, resumable: frozenset[str]) -> tuple[int, float]:
+        """Restore a last.pt (this rank's RNG states); returns (step, best abs_rel).
+
+        Raises:
+            ValueError: the file is damaged, or its options differ from this run's (other than
+                ``resumable`` ones; an option missing from an older file counts as its default), or it
+                was written by another number of processes.
+        """
+        keys = (*self.nets, "optimizer", "step", "options", "aug_rng")
+        ckpt = read_checkpoint(path, keys)
+        changed = sorted(k for k, v in self.options.items()
+                         if k not in resumable and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
+        if changed:
+            raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
+        world_size = int(ckpt.get("world_size", 1))
+        if world_size != self.dp.world_size:
+            raise ValueError(f"--resume: {path} was written by {world_size} process(es), this run has "
+                             f"{self.dp.world_size}")
+        for k, net in self.nets.items():
+            net.load_state_dict(ckpt[k])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
+        set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
+        if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+        return int(ckpt["step"]), float(ckpt["best_abs_rel"])

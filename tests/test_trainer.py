@@ -333,6 +333,40 @@ def test_eval_writes_metrics_trajectories_and_pictures(world, tmp_path, capsys):
     assert (out / f"depth_{seq}.png").stat().st_size > 1000 and (out / f"trajectory_{seq}.png").stat().st_size > 1000
 
 
+def test_eval_tta_changes_the_depth_not_the_poses(world, tmp_path):
+    """--tta 2 --tta-aug flip averages each frame with its undone mirror image: the depth metrics
+    move, the trajectory (pose net, not augmented) stays, and metrics.json says what was done."""
+    run = tmp_path / "run"
+    train(opts(world, run, steps=1))
+    from integrations.sc_depth.__main__ import main as cli
+
+    base = ["eval", "--data", str(world), "--checkpoint", str(run), "--vo-lengths", "2,4,6"]
+    assert cli(base + ["--out", str(tmp_path / "plain")]) == 0
+    assert cli(base + ["--out", str(tmp_path / "tta"), "--tta", "2", "--tta-aug", "flip"]) == 0
+    plain = json.loads((tmp_path / "plain" / "metrics.json").read_text())
+    tta = json.loads((tmp_path / "tta" / "metrics.json").read_text())
+    assert plain["tta"] is None and tta["tta"] == {"n": 2, "aug": "flip"}
+    assert tta["depth"]["abs_rel"] != plain["depth"]["abs_rel"]
+    (seq,) = plain["odometry"]
+    assert np.array_equal(np.loadtxt(tmp_path / "plain" / f"{seq}.txt"), np.loadtxt(tmp_path / "tta" / f"{seq}.txt"))
+
+
+def test_tta_flip_of_a_mirror_symmetric_model_is_the_model():
+    """The classic flip TTA through augundo.tta: for a network that commutes with the mirror, the
+    merged depth is the plain one."""
+    from integrations.sc_depth.tta import predict_depth
+
+    class Mirror(torch.nn.Module):
+        def forward(self, x):
+            d = 0.5 + x.mean(1, keepdim=True)
+            return [(d + d.flip(-1)) / 2]
+
+    images = torch.rand(2, 3, 32, 64, generator=torch.Generator().manual_seed(0))
+    plain = predict_depth(Mirror(), images)
+    merged = predict_depth(Mirror(), images, n=2, aug="flip")
+    assert torch.allclose(plain, merged, atol=1e-6)
+
+
 def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
     """pose_net(I_t, I_t+1) maps points of t into t+1; frame t+1's camera-to-world is P_t @ inv(T)."""
     forward = torch.tensor([0.0, 0.0, -1.0, 0, 0, 0])  # points move 1 m towards the camera: camera went +z

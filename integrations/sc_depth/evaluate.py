@@ -31,6 +31,7 @@ from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odom
 from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
 from .runfiles import read_checkpoint
+from .tta import TTA_AUGS, predict_depth
 
 DEFAULT_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
 ALIGNS = ("scale", "7dof")
@@ -58,17 +59,20 @@ def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseRes
 
 
 @torch.no_grad()
-def predict_sequence(depth_net, pose_net, frames: FrameDataset, device: torch.device, batch: int = 8):
+def predict_sequence(depth_net, pose_net, frames: FrameDataset, device: torch.device, batch: int = 8,
+                     tta: int = 0, tta_aug: str = "flip+zoom"):
     """Depth of every frame (N,H,W) and camera-to-world poses (N,4,4) chained from frame 0.
 
     The pose net's ``pose(I_t, I_t+1)`` maps points of frame t into frame t+1, so the pose of
     frame t+1 in frame t is its inverse (SC-Depth's ``test_vo.py``: ``global @ inv(T)``).
+    ``tta`` > 1: the depth is the test-time augmentation of :mod:`.tta` (copies drawn from seed 0).
     """
     depths, rel = [], []
     prev = None
+    generator = torch.Generator().manual_seed(0)
     for item in DataLoader(frames, batch_size=batch, num_workers=0):
         images = item["image"].to(device)
-        depths.append((1.0 / depth_net(images)[0])[:, 0].cpu().numpy())
+        depths.append(predict_depth(depth_net, images, tta, tta_aug, generator).cpu().numpy())
         seq = images if prev is None else torch.cat([prev, images])
         if seq.shape[0] > 1:
             t = pose_vec2mat(pose_net(seq[:-1], seq[1:])).double().cpu()
@@ -120,7 +124,8 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
 
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, size: tuple[int, int] | None = None,
-             garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4, align: str = "scale") -> dict:
+             garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4, align: str = "scale",
+             tta: int = 0, tta_aug: str = "flip+zoom") -> dict:
     """Evaluate and write EVAL/; returns the metrics dict (``align``: see the module doc)."""
     if align not in ALIGNS:
         raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
@@ -133,7 +138,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     all_gt, all_pred, odometry = [], [], {}
     for name in names:
         frames = FrameDataset(Path(data) / name, size=size, native_depth=True)
-        depth, poses = predict_sequence(depth_net, pose_net, frames, dev)
+        depth, poses = predict_sequence(depth_net, pose_net, frames, dev, tta=tta, tta_aug=tta_aug)
         write_kitti_poses(out / f"{name}.txt", poses)
         seq = frames.sequence
         if seq.depth is not None:
@@ -147,7 +152,8 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
                                         gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
         if seq.poses is not None:
             odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths, align)
-    result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry}
+    result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry,
+              "tta": {"n": tta, "aug": tta_aug} if tta > 1 else None}
     (out / "metrics.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
     return result
 
@@ -164,6 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sequences to evaluate; None: the names in test.txt")
     p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
                    help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    p.add_argument("--tta", type=int, default=0, metavar="N",
+                   help="test-time augmentation of the depth: N copies (the frame and N-1 augmented), undone and "
+                        "averaged with augundo.tta; 0 or 1: off")
+    p.add_argument("--tta-aug", choices=TTA_AUGS, default="flip+zoom",
+                   help="the copies' augmentation: a horizontal flip, and a zoom-in by 1.0-1.1 for flip+zoom")
     p.add_argument("--align", choices=ALIGNS, default="scale",
                    help="trajectory alignment before the odometry errors (the release's VO script: 7dof)")
     p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="input size; None: the run's training size")
@@ -177,7 +188,7 @@ def main(argv: list[str]) -> int:
     a = p.parse_args(argv)
     try:
         result = evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.size, a.garg_crop, a.device,
-                          align=a.align)
+                          align=a.align, tta=a.tta, tta_aug=a.tta_aug)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -9,7 +9,8 @@ Each preset below stands beside the sentence it comes from. Choices the text lea
   and RZU (above 1); disabling one keeps the other side of the range.
 * The colour ops run in the order the supplement lists them (brightness, contrast, saturation,
   hue), each clamped to [0, 1] as torchvision applies them. (The released AugUndo code applies
-  hue before saturation; the two orders differ only where saturation is clamped.)
+  hue before saturation; the orders differ, since a hue shift changes the luma that saturation
+  blends with.)
 * Geometric ops compose into one matrix per sample; their order is the order of the sentence.
 * "FLP stands for horizontal and vertical flip" (Table 2): disabling FLP removes both flips.
 """

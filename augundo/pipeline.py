@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from ._checks import check_batch, check_extra
+from ._functional import Points
 from .record import COLLISIONS, KINDS, PADDINGS, OpRecord, Record
 from .transforms import (
     GeometricTransform,
@@ -216,9 +217,7 @@ def _move(
     if "sparse_depth" in batch:
         keep = None
         if removals:
-            from ._functional import Points  # the point list is shared by every removal
-
-            points = Points.from_map(batch["sparse_depth"])
+            points = Points.from_map(batch["sparse_depth"])  # one point list shared by every removal
             for t, p in removals:
                 k = t.keep(points, p)
                 keep = k if keep is None else keep & k

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from . import _functional as Fn
+from . import geometry
 
 Params = dict[str, torch.Tensor]
 
@@ -346,12 +347,8 @@ class _Flip(GeometricTransform):
 
     @classmethod
     def matrix(cls, params, size):
-        applied = params["applied"]
-        m = Fn.eye(applied.shape[0])
-        extent = float(size[1] if cls.axis == 0 else size[0])
-        m[:, cls.axis, cls.axis] = torch.where(applied, -1.0, 1.0)
-        m[:, cls.axis, 2] = torch.where(applied, extent, 0.0)
-        return m
+        h, w = size
+        return geometry.hflip(params["applied"], w) if cls.axis == 0 else geometry.vflip(params["applied"], h)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(p={self.p})"
@@ -394,7 +391,7 @@ class Translate(GeometricTransform):
     @classmethod
     def matrix(cls, params, size):
         h, w = size
-        return Fn.translation(params["tx"] * w, params["ty"] * h)
+        return geometry.translation(params["tx"] * w, params["ty"] * h)
 
     def __repr__(self) -> str:
         return f"Translate(fraction={self.fraction}, p={self.p})"
@@ -410,10 +407,7 @@ class Rotate(GeometricTransform):
 
     @classmethod
     def matrix(cls, params, size):
-        a = torch.deg2rad(params["angle"])
-        c, s = torch.cos(a), torch.sin(a)
-        lin = torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2)
-        return Fn.about_centre(lin, size)
+        return geometry.rotation(params["angle"], size)
 
 
 class Resize(GeometricTransform):
@@ -452,8 +446,7 @@ class Resize(GeometricTransform):
 
     @classmethod
     def matrix(cls, params, size):
-        s = params["scale"]
-        return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=s.dtype), size)
+        return geometry.scaling(params["scale"], size)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(scale={self.range}, p={self.p})"

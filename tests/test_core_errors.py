@@ -366,7 +366,9 @@ def test_numpy_scalars_are_numbers() -> None:
     out1, rec1 = PIPE(batch(), generator=np.int64(3))
     out2, rec2 = PIPE(batch(), generator=3)
     assert rec1 == rec2
-    assert augundo.wrap([batch()], PIPE, generator=np.int32(7)) is not None
+    (_, r_np, _), = augundo.wrap([batch()], PIPE, generator=np.int32(7))
+    (_, r_int, _), = augundo.wrap([batch()], PIPE, generator=7)
+    assert r_np == r_int
     with pytest.raises(ValueError):
         Rotate(p=np.bool_(True))
     with pytest.raises(ValueError, match="size"):

@@ -222,16 +222,21 @@ def test_apply_matrix_errors() -> None:
         augundo.apply_matrix(batch, torch.eye(3).repeat(3, 1, 1), image_padding="edge")
 
 
-def test_geometry_builders_match_the_transforms() -> None:
-    size = (48, 96)
-    ang = torch.tensor([12.0, -7.0], dtype=torch.float64)
-    assert torch.allclose(geometry.rotation(ang, size),
-                          Rotate.matrix({"applied": torch.ones(2, dtype=torch.bool), "angle": ang}, size))
-    s = torch.tensor([0.8, 1.1], dtype=torch.float64)
-    assert torch.allclose(geometry.scaling(s, size), Resize.matrix({"applied": torch.ones(2, dtype=torch.bool), "scale": s},
-                                                                   size))
-    on = torch.tensor([True, False])
-    assert torch.equal(geometry.hflip(on, 96), HorizontalFlip.matrix({"applied": on}, size))
+def test_geometry_builders_follow_the_documented_convention() -> None:
+    """Each builder against a matrix written out from the convention (x -> W - x, about (W/2, H/2))."""
+    size = (48, 96)  # centre (48, 24)
+    f64 = torch.float64
+    rot = geometry.rotation(torch.tensor([90.0, 0.0]), size)
+    # 90 degrees counter-clockwise as displayed (y down): (x, y) -> (c + (y - cy), cy - (x - cx))
+    assert torch.allclose(rot[0], torch.tensor([[0.0, 1.0, 24.0], [-1.0, 0.0, 72.0], [0, 0, 1]], dtype=f64), atol=1e-12)
+    assert torch.equal(rot[1], torch.eye(3, dtype=f64))
+    zoom = geometry.scaling(torch.tensor([2.0]), size)[0]
+    assert torch.equal(zoom, torch.tensor([[2.0, 0, -48.0], [0, 2.0, -24.0], [0, 0, 1]], dtype=f64))
+    flips = geometry.hflip(torch.tensor([True, False]), 96) @ geometry.vflip(torch.tensor([True, True]), 48)
+    assert torch.equal(flips[0], torch.tensor([[-1.0, 0, 96.0], [0, -1.0, 48.0], [0, 0, 1]], dtype=f64))
+    assert torch.equal(flips[1], torch.tensor([[1.0, 0, 0], [0, -1.0, 48.0], [0, 0, 1]], dtype=f64))
+    shift = geometry.translation(torch.tensor([3.0]), torch.tensor([-2.0]))[0]
+    assert torch.equal(shift, torch.tensor([[1.0, 0, 3.0], [0, 1.0, -2.0], [0, 0, 1]], dtype=f64))
     k = make_batch(2)["intrinsics"]
     assert torch.equal(geometry.intrinsics_after(geometry.identity(2), k), k)
 

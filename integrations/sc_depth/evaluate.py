@@ -51,6 +51,10 @@ def find_checkpoint(path: str | Path) -> Path:
 def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseResNet, dict]:
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
     opts = ckpt.get("options", {})
+    if ckpt.get("channels"):  # an `export --shrink` file: the shrunk networks
+        from .pruning.shrink import build_networks
+
+        return (*build_networks(ckpt, device), opts)
     depth_net = DispResNet(int(opts.get("num_layers", 18))).to(device)
     pose_net = PoseResNet(18).to(device)
     depth_net.load_state_dict(ckpt["depth_net"])

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..args import csv_arg, size_arg, yes_no_arg
+from .pruning.projections import METHODS as PRUNE_METHODS
 
 __all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "parse_size", "resumable_options",
            "read_config", "LEGACY_DEFAULTS"]
@@ -100,6 +101,21 @@ class TrainOptions:
     max_bad_steps: int = option(5, "stop after this many non-finite losses in a row", low=1, resumable=True)
     progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,
                             shown="a progress bar")
+    # pruning (integrations/sc_depth/pruning, docs/pruning.md); --steps stays the total: dense, ADMM, fine-tuning
+    prune: str = option("none", "prune the encoders' 3x3 convolutions: ADMM, hard pruning, masked fine-tuning",
+                        choices=PRUNE_METHODS)
+    sparsity: float = option(0.556, "per-layer sparsity of irregular and filter pruning (pattern: 4 of 9 kept = 0.556)")
+    patterns: int = option(8, "size of the pattern library (PatDNN: the most frequent centre + top-3 patterns)")
+    connectivity: float = option(0.25, "pattern+connectivity: fraction of kernels removed per layer, by L2 norm")
+    admm_steps: int = option(80, "ADMM steps (after the dense steps)", low=0)
+    finetune_steps: int = option(80, "masked fine-tuning steps after hard pruning (the run's last steps)", low=0)
+    rho: float = option(1e-2, "initial ADMM penalty rho", above=0.0)
+    rho_growth: float = option(1.5, "rho is multiplied by this at every Z/U update", low=1.0)
+    admm_every: int = option(0, "Z/U update every N ADMM steps", low=0, shown="admm-steps // 8")
+    prune_nets: list[str] = option(help="networks whose encoders are pruned", factory=lambda: ["depth", "pose"],
+                                   type=csv_arg, metavar="depth,pose")
+    init: str | None = option(None, "start from this run's weights (RUN/last.pt or a .pt file) instead of "
+                              "from scratch; the optimiser starts afresh", metavar="RUN", shown="scratch")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2, sort_keys=True)
@@ -209,6 +225,9 @@ def check_options(opts: TrainOptions) -> list[str]:
     if opts.pretrained is not None and opts.num_layers != 18 and opts.pose_pretrained is None:
         problems.append("--pretrained with --num-layers 50: the pose net is a ResNet18 (as released) and needs "
                         "ImageNet ResNet18 weights too; pass --pose-pretrained PATH")
+    from .pruning import check_prune_options
+
+    problems += check_prune_options(opts)
     if opts.aug in ("naive", "augundo"):
         import augundo
 

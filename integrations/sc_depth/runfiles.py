@@ -20,7 +20,8 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "Checkpoints", "jsonish"]
+__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "Checkpoints", "jsonish",
+           "load_init_weights"]
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
@@ -131,9 +132,10 @@ class Checkpoints:
     """
 
     def __init__(self, out: Path, dp: Any, nets: dict[str, torch.nn.Module], optimizer: torch.optim.Optimizer,
-                 generator: torch.Generator, options: dict) -> None:
+                 generator: torch.Generator, options: dict, extras: dict[str, Any] | None = None) -> None:
         self.out, self.dp, self.nets, self.optimizer, self.generator = Path(out), dp, nets, optimizer, generator
         self.options = options
+        self.extras = extras or {}  # more state saved beside the weights (``state_dict`` / ``load_state_dict``)
 
     def save(self, name: str, step: int, best: float, weights_only: bool = False) -> None:
         """Write RUN/name atomically; ``weights_only`` keeps the weights, step, best and options."""
@@ -144,6 +146,7 @@ class Checkpoints:
             rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
             state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
                          cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+        state.update({k: e.state_dict() for k, e in self.extras.items()})  # e.g. the pruning masks, Z, U, rho
         if self.dp.rank == 0:
             atomic_write(self.out / name, lambda f: torch.save(state, f))
 
@@ -155,7 +158,7 @@ class Checkpoints:
                 ``resumable`` ones; an option missing from an older file counts as its default), or it
                 was written by another number of processes.
         """
-        keys = (*self.nets, "optimizer", "step", "options", "aug_rng")
+        keys = (*self.nets, "optimizer", "step", "options", "aug_rng", *self.extras)
         ckpt = read_checkpoint(path, keys)
         changed = sorted(k for k, v in self.options.items()
                          if k not in resumable and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
@@ -168,8 +171,26 @@ class Checkpoints:
         for k, net in self.nets.items():
             net.load_state_dict(ckpt[k])
         self.optimizer.load_state_dict(ckpt["optimizer"])
+        for k, extra in self.extras.items():
+            extra.load_state_dict(ckpt[k])
         pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
         set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
         if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
         return int(ckpt["step"]), float(ckpt["best_abs_rel"])
+
+
+def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_layers: int) -> None:
+    """``--init RUN``: the networks' weights (and BatchNorm statistics) from RUN/last.pt or a .pt file.
+
+    Only the weights: the optimiser, step and RNG states start afresh. ValueError naming the file if
+    it was trained with another depth encoder.
+    """
+    p = Path(path)
+    p = p / "last.pt" if p.is_dir() else p
+    ckpt = read_checkpoint(p, tuple(nets))
+    theirs = int(ckpt.get("options", {}).get("num_layers", 18))
+    if theirs != num_layers:
+        raise ValueError(f"--init {p}: a ResNet{theirs} depth encoder, this run has --num-layers {num_layers}")
+    for k, net in nets.items():
+        net.load_state_dict(ckpt[k])

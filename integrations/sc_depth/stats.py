@@ -14,7 +14,7 @@ __all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics"]
 
 STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
               "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
-LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr"]
+LOG_FIELDS = ["step", *STEP_STATS, "skipped", "lr", "admm_gap", "rho"]  # admm_gap, rho: empty outside ADMM
 VAL_FIELDS = ["step", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "scale"]  # val.csv
 
 

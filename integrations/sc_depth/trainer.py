@@ -26,7 +26,8 @@ from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
 from .modes import Snippet, Views, make_views
 from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
-from .runfiles import Checkpoints, CsvLog
+from .pruning import build_pruner
+from .runfiles import Checkpoints, CsvLog, load_init_weights
 from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
 
 
@@ -63,7 +64,11 @@ class Trainer:
         self.memory_format = torch.channels_last if opts.channels_last else torch.contiguous_format
         for net in self.nets:
             net.to(memory_format=self.memory_format)
+        if opts.init is not None:  # one dense run serves every pruning method (--init)
+            load_init_weights(opts.init, {"depth_net": self.depth_net, "pose_net": self.pose_net}, opts.num_layers)
         self.optimizer = torch.optim.Adam([p for n in self.nets for p in n.parameters()], lr=opts.lr, betas=(0.9, 0.999))
+        self.pruner = build_pruner(opts, {"depth": self.depth_net, "pose": self.pose_net}, self.optimizer,
+                                   self.out, self.rank == 0)  # inert for --prune none (pruning/admm.py)
         self.dp.broadcast(self.nets, with_parameters=True)  # every replica starts from rank 0's weights
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
         self.pipe = augundo.preset(opts.preset, disable=opts.disable) if opts.aug in ("naive", "augundo") else None
@@ -80,7 +85,8 @@ class Trainer:
             if train_set is None and opts.val_every else None
         self.step, self.best, self.bad_in_a_row = 0, math.inf, 0
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
-                                       self.optimizer, self.aug_generator, asdict(opts))
+                                       self.optimizer, self.aug_generator, asdict(opts),
+                                       extras={"pruning": self.pruner} if self.pruner.active else None)
 
     # ------------------------------------------------------------------ one step (Eq. 3.8)
 
@@ -120,7 +126,7 @@ class Trainer:
         if not self.dp.all_finite(loss):
             return self._skip(loss, buffers)
         self.bad_in_a_row = 0
-        loss.backward()
+        (loss + self.pruner.penalty()).backward()  # + Eq. 3.11's ADMM term during ADMM (0 otherwise)
         self.dp.average_gradients(self.nets)
         self.optimizer.step()
         self.dp.broadcast(self.nets, with_parameters=False)  # BatchNorm statistics follow rank 0, as DDP's
@@ -188,12 +194,14 @@ class Trainer:
         else:
             log.start()
             val_log.start()
+            self.pruner.advance(self.step)  # a run whose dense phase is empty starts in ADMM
         bar = _progress(opts, self.rank, self.step)
         batches = self.batches()
         while self.step < opts.steps:
             terms = self.train_step(next(batches))
             self.step += 1
-            log.write({"step": self.step, **terms, "lr": self.optimizer.param_groups[0]["lr"]})
+            self.pruner.after_step(self.step)  # masks re-applied; Z/U updates; hard pruning at the phase boundary
+            log.write({"step": self.step, **terms, "lr": self.optimizer.param_groups[0]["lr"], **self.pruner.log_row()})
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix({k: f"{terms[k]:.4f}" for k in ("loss", "photo", "smooth", "geometry")})
@@ -202,7 +210,7 @@ class Trainer:
                 val_log.write({"step": self.step, **metrics})
                 if bar is not None:
                     bar.write(f"step {self.step}: val abs_rel {metrics['abs_rel']:.4f} a1 {metrics['a1']:.4f}")
-                if metrics["abs_rel"] < self.best:
+                if self.pruner.final_phase and metrics["abs_rel"] < self.best:  # a pruning run's best.pt is pruned
                     self.best = metrics["abs_rel"]
                     self.save("best.pt", weights_only=True)
             if self.step % opts.checkpoint_every == 0 or self.step == opts.steps:

@@ -111,7 +111,7 @@ class TrainOptions:
     finetune_steps: int = option(80, "masked fine-tuning steps after hard pruning (the run's last steps)", low=0)
     rho: float = option(1e-2, "initial ADMM penalty rho", above=0.0)
     rho_growth: float = option(1.5, "rho is multiplied by this at every Z/U update", low=1.0)
-    admm_every: int = option(0, "Z/U update every N ADMM steps", low=0, shown="admm-steps // 8")
+    admm_every: int = option(0, "Z/U update every N ADMM steps (0: --admm-steps // 8, at least 1)", low=0)
     prune_nets: list[str] = option(help="networks whose encoders are pruned", factory=lambda: ["depth", "pose"],
                                    type=csv_arg, metavar="depth,pose")
     init: str | None = option(None, "start from this run's weights (RUN/last.pt or a .pt file) instead of "

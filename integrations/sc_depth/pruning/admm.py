@@ -154,8 +154,8 @@ class Pruner:
         """``||W - Z|| / ||W||`` over all pruned layers (nan outside ADMM)."""
         if self.phase != "admm":
             return math.nan
-        num = sum(float((ly.conv.weight - self.Z[ly.name]).pow(2).sum()) for ly in self.layers)
-        den = sum(float(ly.conv.weight.pow(2).sum()) for ly in self.layers)
+        num = sum(float((ly.conv.weight.detach() - self.Z[ly.name]).pow(2).sum()) for ly in self.layers)
+        den = sum(float(ly.conv.weight.detach().pow(2).sum()) for ly in self.layers)
         return math.sqrt(num / den) if den > 0 else math.nan
 
     # ------------------------------------------------------------------ hard pruning and masks

@@ -83,16 +83,16 @@ def pattern_library(weights: list[Tensor], k: int) -> Tensor:
     if not 1 <= k <= 56:
         raise ValueError(f"the pattern library holds 1..56 patterns (C(8,3) with the centre), got {k}")
     cands = all_patterns()
-    code = (cands.long() * (2 ** torch.arange(9))).sum(1)  # a pattern as a 9-bit integer
-    counts = torch.zeros(len(cands), dtype=torch.long)
+    bit = 2 ** torch.arange(9)
+    code = (cands.long() * bit).sum(1)  # a pattern as a 9-bit integer
+    histogram = torch.zeros(512, dtype=torch.long)
     for w in weights:
         _check(w, three=True)
         a = w.detach().abs().flatten(2).flatten(0, 1).float().cpu()  # (kernels, 9)
         a[:, CENTRE] = float("inf")  # the centre is always kept
         top = torch.topk(a, 4, dim=1).indices
-        bits = torch.zeros_like(a, dtype=torch.long).scatter_(1, top, 1)
-        kernel_code = (bits * (2 ** torch.arange(9))).sum(1)
-        counts += (kernel_code[:, None] == code[None, :]).sum(0)
+        histogram += torch.bincount(bit[top].sum(1), minlength=512)
+    counts = histogram[code]
     order = sorted(range(len(cands)), key=lambda i: (-int(counts[i]), i))
     return cands[order[:k]]
 

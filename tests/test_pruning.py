@@ -6,11 +6,9 @@ import math
 
 import pytest
 import torch
-from torch import nn
 
 from integrations.sc_depth.model.networks import DispResNet, PoseResNet
-from integrations.sc_depth.pruning import (Pruner, filter_mask, irregular_mask, pattern_library, pattern_mask,
-                                           pattern_ok, prunable_layers)
+from integrations.sc_depth.pruning import Pruner, filter_mask, irregular_mask, pattern_library, pattern_mask, pattern_ok, prunable_layers
 from integrations.sc_depth.pruning.projections import all_patterns
 from integrations.sc_depth.pruning.shrink import kept_channels, shrink
 

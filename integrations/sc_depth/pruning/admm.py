@@ -111,14 +111,14 @@ class Pruner:
         """Move the schedule to ``step`` completed steps: start ADMM, update Z and U, hard-prune."""
         if not self.active:
             return
-        was_admm = self.phase == "admm"  # this step trained under the ADMM penalty
+        was_admm, rho_used = self.phase == "admm", self.rho  # this step trained under the ADMM penalty
         if self.phase == "dense" and step >= self.admm_start and step < self.finetune_start:
             self._start_admm()
         elif self.phase == "admm" and self.admm_start < step < self.finetune_start \
                 and (step - self.admm_start) % self.every == 0:
             self._update_z_u()
         self.gap = self.admm_gap()
-        self._row = {"admm_gap": self.gap, "rho": self.rho} if was_admm else {"admm_gap": "", "rho": ""}
+        self._row = {"admm_gap": self.gap, "rho": rho_used} if was_admm else {"admm_gap": "", "rho": ""}
         if self.phase in ("dense", "admm") and step >= self.finetune_start:
             self.hard_prune()
 

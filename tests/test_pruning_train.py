@@ -1,0 +1,160 @@
+"""Pruning inside the trainer: the schedule, --init, checkpoints, exact resume, export --shrink, bad flags."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from integrations.sc_depth import export as ex
+from integrations.sc_depth.evaluate import load_networks
+from integrations.sc_depth.model.networks import DispResNet
+from integrations.sc_depth.options import TrainOptions, parse_train
+from integrations.sc_depth.pruning import pattern_ok
+from integrations.sc_depth.pruning.shrink import build_networks
+from integrations.sc_depth.trainer import Trainer, train
+
+SIZE = (64, 96)
+
+
+def opts(world: Path, out: Path, **kw) -> TrainOptions:
+    base = dict(data=str(world), out=str(out), size=SIZE, batch_size=1, steps=4, checkpoint_every=100,
+                val_every=0, min_valid=100, progress=False, max_frames=8, aug="none")
+    base.update(kw)
+    return TrainOptions(**base)
+
+
+def read_log(run: Path) -> list[dict]:
+    with (run / "log.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def runs(tiny_world, tmp_path_factory) -> dict[str, Path]:
+    """A 1-step dense run, and from it (--init) a filter run (1 dense, 2 ADMM, 2 fine-tuning steps) and a pattern run
+    (1 ADMM, 1 fine-tuning step)."""
+    root = tmp_path_factory.mktemp("prune")
+    out = {"world": tiny_world, "dense": root / "dense", "filter": root / "filter", "pattern": root / "pattern"}
+    train(opts(tiny_world, out["dense"], steps=1))
+    train(opts(tiny_world, out["filter"], steps=5, prune="filter", admm_steps=2, finetune_steps=2, admm_every=1,
+               init=str(out["dense"]), val_every=1, val_frames=2))
+    train(opts(tiny_world, out["pattern"], steps=2, prune="pattern", admm_steps=1, finetune_steps=1,
+               init=str(out["dense"])))
+    return out
+
+
+def test_schedule_is_dense_then_admm_then_finetune_in_the_log(runs):
+    rows = read_log(runs["filter"])
+    assert [r["step"] for r in rows] == ["1", "2", "3", "4", "5"]
+    gaps = [r["admm_gap"] for r in rows]
+    assert gaps[0] == "" and gaps[3:] == ["", ""] and all(0 < float(g) < 1.5 for g in gaps[1:3])
+    assert float(rows[2]["rho"]) == pytest.approx(1.5 * float(rows[1]["rho"]))  # rho grows at each Z/U update
+
+
+def test_init_starts_from_the_dense_runs_weights(runs, tiny_world, tmp_path):
+    dense = torch.load(runs["dense"] / "last.pt", weights_only=False)["depth_net"]
+    t = Trainer(opts(tiny_world, tmp_path / "r", init=str(runs["dense"])))
+    assert all(torch.equal(v, dense[k]) for k, v in t.depth_net.state_dict().items())
+
+
+@pytest.mark.parametrize("method", ["filter", "pattern"])
+def test_last_pt_holds_plain_weights_with_zeros_and_the_pruning_state(runs, method):
+    ckpt = torch.load(runs[method] / "last.pt", weights_only=False)
+    assert set(ckpt["depth_net"]) == set(DispResNet(18).state_dict())  # no weight_orig / weight_mask
+    state = ckpt["pruning"]
+    assert state["phase"] == "finetune" and len(state["masks"]) == 32 and not state["Z"] and not state["U"]
+    report = json.loads((runs[method] / "sparsity.json").read_text())
+    assert len(report["layers"]) == 32
+    for name, mask in state["masks"].items():
+        net, key = name.split(".", 1)
+        w = ckpt[f"{net}_net"][f"encoder.encoder.{key}.weight"]
+        assert bool((w[~mask] == 0).all()) and bool((w[mask] != 0).all())
+        assert report["layers"][name]["sparsity"] == pytest.approx(float((~mask).float().mean()))
+        if method == "pattern":
+            assert pattern_ok(mask) and report["layers"][name]["sparsity"] == pytest.approx(5 / 9)
+        else:
+            assert report["layers"][name]["filters_kept"] == w.shape[0] - round(0.556 * w.shape[0])
+
+
+def test_best_pt_is_only_written_once_pruned(runs):
+    best = torch.load(runs["filter"] / "best.pt", weights_only=False)
+    assert best["step"] >= 3  # validation ran every step; steps 1-3 were dense / ADMM, hard pruning after step 3
+    mask = torch.load(runs["filter"] / "last.pt", weights_only=False)["pruning"]["masks"]["depth.layer1.0.conv1"]
+    assert bool((best["depth_net"]["encoder.encoder.layer1.0.conv1.weight"][~mask] == 0).all())
+
+
+def test_export_shrink_gives_the_masked_networks_outputs(runs, tmp_path):
+    small = ex.export(runs["filter"], tmp_path / "small.pt", shrink_filters=True)
+    assert small["parameters"]["depth_net"] < 0.6 * sum(p.numel() for p in DispResNet(18).parameters())
+    depth, pose, _ = load_networks(runs["filter"] / "last.pt", torch.device("cpu"))
+    s_depth, s_pose = build_networks(torch.load(tmp_path / "small.pt", weights_only=False))
+    x, y = torch.rand(2, 3, *SIZE), torch.rand(2, 3, *SIZE)
+    with torch.no_grad():
+        assert torch.allclose(depth(x)[0], s_depth(x)[0], atol=1e-5, rtol=1e-5)
+        assert torch.allclose(pose(x, y), s_pose(x, y), atol=1e-5, rtol=1e-6)
+    e_depth, _, _ = load_networks(tmp_path / "small.pt", torch.device("cpu"))  # eval --checkpoint FILE reads it
+    assert sum(p.numel() for p in e_depth.parameters()) == small["parameters"]["depth_net"]
+
+
+def test_export_without_shrink_is_the_dense_weights_with_zeros(runs, tmp_path, capsys):
+    assert ex.main(["--checkpoint", str(runs["pattern"]), "--out", str(tmp_path / "d.pt")]) == 0
+    a = torch.load(tmp_path / "d.pt", weights_only=False)["depth_net"]
+    b = torch.load(runs["pattern"] / "last.pt", weights_only=False)["depth_net"]
+    assert all(torch.equal(a[k], b[k]) for k in b)
+    assert ex.main(["--checkpoint", str(runs["pattern"]), "--out", str(tmp_path / "s.pt"), "--shrink"]) == 1
+    assert "--shrink needs a filter-pruned run" in capsys.readouterr().err
+
+
+def test_masks_and_admm_state_survive_a_resume_exactly(runs, tmp_path, monkeypatch):
+    """Interrupted in ADMM (after step 1's checkpoint) and in fine-tuning (after step 3's): equal to one run."""
+    world = runs["world"]
+    kw = dict(steps=4, prune="filter", admm_steps=2, finetune_steps=2, admm_every=1, checkpoint_every=1,
+              prune_nets=["depth"], init=str(runs["dense"]))
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(opts(world, full, **kw))
+    real = Trainer.train_step
+    for stop in (2, 4):  # the call that fails: steps 1..stop-1 ran, the last checkpoint is at stop-1
+        calls = {"n": 0}
+
+        def failing(self, batch, stop=stop, calls=calls):
+            calls["n"] += 1
+            if self.step + 1 == stop:
+                raise KeyboardInterrupt
+            return real(self, batch)
+
+        monkeypatch.setattr(Trainer, "train_step", failing)
+        with pytest.raises(KeyboardInterrupt):
+            train(opts(world, part, resume=part.exists(), **kw))
+    monkeypatch.setattr(Trainer, "train_step", real)
+    train(opts(world, part, resume=True, **kw))
+    a, b = read_log(full), read_log(part)
+    assert [r["step"] for r in b] == ["1", "2", "3", "4"]
+    assert [(r["loss"], r["admm_gap"]) for r in a] == [(r["loss"], r["admm_gap"]) for r in b]
+    ca, cb = (torch.load(r / "last.pt", weights_only=False) for r in (full, part))
+    assert all(torch.equal(ca["depth_net"][k], cb["depth_net"][k]) for k in ca["depth_net"])
+    assert all(torch.equal(ca["pruning"]["masks"][k], cb["pruning"]["masks"][k]) for k in ca["pruning"]["masks"])
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--prune", "filter", "--steps", "10", "--admm-steps", "8", "--finetune-steps", "4"],
+     "--steps 10 must be >= --admm-steps 8 + --finetune-steps 4 = 12"),
+    (["--prune", "filter", "--prune-nets", "depth,flow"], "--prune-nets must list some of depth,pose"),
+    (["--prune", "filter", "--prune-nets", "depth,depth"], "--prune-nets must list some of depth,pose"),
+    (["--prune", "random"], "invalid choice"),
+    (["--prune", "irregular", "--sparsity", "1.2"], "--sparsity must be in [0, 1)"),
+    (["--prune", "pattern", "--patterns", "60"], "--patterns must be in 1..56"),
+    (["--prune", "pattern+connectivity", "--connectivity", "1"], "--connectivity must be in [0, 1)"),
+    (["--init", "/nonexistent/run"], "--init /nonexistent/run: no such checkpoint"),
+    (["--admm-steps", "-1"], "--admm-steps must be >= 0"),
+])
+def test_bad_pruning_flags_exit_with_a_message(tiny_world, tmp_path, capsys, argv, needle):
+    with pytest.raises(SystemExit) as e:
+        parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "x")] + argv)
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_init_with_another_encoder_is_refused(runs, tiny_world, tmp_path):
+    with pytest.raises(ValueError, match="ResNet18 depth encoder, this run has --num-layers 50"):
+        Trainer(opts(tiny_world, tmp_path / "r", init=str(runs["dense"]), num_layers=50))

@@ -1,0 +1,105 @@
+"""Depth-network inference time: dense against each pruned variant, same inputs, one process.
+
+The variants prune the 16 3x3 block convolutions of the ResNet-18 encoder (integrations/sc_depth/pruning):
+
+- ``irregular`` / ``filter`` / ``pattern``: masked dense weights (zeros in a dense tensor): the same
+  convolutions, so no faster, whatever the sparsity;
+- ``filter shrunk``: the filter-pruned network with its removed filters and the channels that read
+  them deleted (``export --shrink``); the only variant whose convolutions are smaller.
+
+Each variant is timed in eval mode under ``torch.inference_mode``; repeats are interleaved
+round-robin, so the noise of a shared machine hits every variant alike; medians are printed with
+their ratio to dense, for the whole depth network and for its encoder alone (the decoder is not
+pruned, and costs about as much as the dense encoder). CUDA rows follow when a GPU is present (synchronised timing).
+
+    OMP_NUM_THREADS=2 python benchmarks/prune_speed.py --size 128x416 --batch-size 1 --repeats 20
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import platform
+import statistics
+import time
+
+import torch
+
+from integrations.args import size_arg
+from integrations.sc_depth.model.networks import DispResNet
+from integrations.sc_depth.pruning import Pruner
+from integrations.sc_depth.pruning.shrink import kept_channels, shrink
+
+
+def variants(sparsity: float, seed: int = 0) -> dict[str, DispResNet]:
+    """dense, irregular, filter, pattern (masked) and filter shrunk, from one set of weights."""
+    torch.manual_seed(seed)
+    dense = DispResNet(18)
+    out = {"dense": dense}
+    for method in ("irregular", "filter", "pattern"):
+        net = copy.deepcopy(dense)
+        pruner = Pruner({"depth": net}, method, sparsity=sparsity)
+        pruner.hard_prune()
+        out[method] = net
+        if method == "filter":
+            out["filter shrunk"] = shrink(copy.deepcopy(net), kept_channels(pruner.masks)["depth"])
+    return {k: v.eval() for k, v in out.items()}
+
+
+def time_all(calls: dict[str, object], cuda: bool, repeats: int, warmup: int = 3) -> dict[str, float]:
+    """Median ms of each call; repeats interleaved round-robin."""
+    sync = torch.cuda.synchronize if cuda else (lambda: None)
+    times: dict[str, list[float]] = {k: [] for k in calls}
+    with torch.inference_mode():
+        for r in range(warmup + repeats):
+            for name, call in calls.items():
+                sync()
+                t = time.perf_counter()
+                call()
+                sync()
+                if r >= warmup:
+                    times[name].append((time.perf_counter() - t) * 1e3)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: int) -> None:
+    """The table: whole depth network and its encoder alone (the pruned part), ms and dense / variant."""
+    nets = {k: v.to(device) for k, v in nets.items()}
+    x = x.to(device)
+    with torch.inference_mode():  # the shrunk net computes what the masked one does
+        a, b = nets["filter"](x)[0], nets["filter shrunk"](x)[0]
+        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4), float((a - b).abs().max())
+    calls = {}
+    for k, n in nets.items():
+        calls[k] = lambda n=n: n(x)
+        calls[k + " (encoder)"] = lambda n=n: n.encoder(x)
+    ms = time_all(calls, x.is_cuda, repeats)
+    params = {k: sum(p.numel() for p in n.parameters()) for k, n in nets.items()}
+    print(f"\n{device}: input {tuple(x.shape)}, medians of {repeats} interleaved repeats")
+    print("| variant | parameters | depth net ms | dense / variant | encoder ms | dense / variant |")
+    print("|---|---|---|---|---|---|")
+    for k in nets:
+        e = k + " (encoder)"
+        print(f"| {k} | {params[k] / 1e6:.2f} M | {ms[k]:.1f} | {ms['dense'] / ms[k]:.2f}x | {ms[e]:.1f} | "
+              f"{ms['dense (encoder)'] / ms[e]:.2f}x |")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", type=size_arg, default=(128, 416), metavar="HxW")
+    p.add_argument("--batch-size", type=int, default=1)
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--sparsity", type=float, default=0.556)
+    a = p.parse_args()
+    print(f"torch {torch.__version__}, {platform.machine()}, {os.cpu_count()} CPUs, "
+          f"torch threads {torch.get_num_threads()} (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
+          f"sparsity {a.sparsity}")
+    nets = variants(a.sparsity)
+    x = torch.rand(a.batch_size, 3, *a.size, generator=torch.Generator().manual_seed(0))
+    report("cpu", nets, x, a.repeats)
+    if torch.cuda.is_available():
+        report("cuda", nets, x, a.repeats)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,280 @@
+"""The thesis' pruning experiment (Tables 4.1/4.2) on ONE training sequence of the synthetic world, AugUndo on and off.
+
+Per seed and augmentation setting (``--aug augundo`` = "all", ``--aug none``):
+
+1. a dense run (``--dense-steps``), shared by every method of that seed and setting;
+2. from its ``last.pt`` (``train --init``): irregular, filter and pattern pruning at 55.6%, each
+   ``--admm-steps`` of ADMM, hard pruning and ``--finetune-steps`` of masked fine-tuning;
+3. a "dense continued" control: the same ``--admm-steps + --finetune-steps`` further steps from the
+   same weights without pruning, so that every pruned network is compared with a dense one trained
+   exactly as long;
+4. every run's ``last.pt`` (the dense run's too) is evaluated on the held-out test sequence with
+   ``python -m integrations.sc_depth eval`` (depth and KITTI odometry errors).
+
+It writes ``OUT/results.csv`` (one row per run) and a markdown table (``--table``, default
+``OUT/table.md``): abs_rel, rmse, a1, t_rel, r_rel as mean ± std over the seeds.
+
+Every step is a subprocess (``--jobs`` at once, each with ``OMP_NUM_THREADS=--threads``); finished runs
+are skipped and partial ones resumed, so the script can be stopped and started again. With
+``--dense-root DIR`` the dense runs already exist as ``DIR/<all|none>-s<seed>/`` (with ``last.pt``) and
+are not trained here.
+
+    python examples/prune_study.py --data /work/data/world64 --out runs/prune_study \\
+        --dense-root /work/study/part1/runs --jobs 2            # the CPU study (defaults below)
+    examples/prune_study_gpu.sh                                 # 128x416, thousands of steps, one GPU
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+AUGS = {"all": "augundo", "none": "none"}  # run-folder tag -> train --aug
+METHODS = ("dense", "dense-continued", "irregular", "filter", "pattern")
+COLUMNS = ("abs_rel", "rmse", "a1", "t_rel", "r_rel")
+TITLES = {"dense": "SC-Depth (dense)", "dense-continued": "SC-Depth (dense, continued)",
+          "irregular": "Irregular pruned", "filter": "Filter (structure) pruned", "pattern": "Pattern pruned",
+          "pattern+connectivity": "Pattern + connectivity pruned"}
+
+
+@dataclass
+class Job:
+    """One run: train (unless done) then eval (unless done); ``after``: names that must finish first."""
+
+    name: str
+    train: list[str] | None
+    eval: list[str]
+    run: Path
+    metrics: Path
+    total_steps: int
+    after: list[str] = field(default_factory=list)
+
+
+def last_logged_step(run: Path) -> int:
+    """The last step in RUN/log.csv (0 if none)."""
+    try:
+        with (run / "log.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        return int(rows[-1]["step"]) if rows else 0
+    except (FileNotFoundError, KeyError, ValueError):
+        return 0
+
+
+def train_done(run: Path, steps: int) -> bool:
+    return (run / "last.pt").is_file() and last_logged_step(run) >= steps
+
+
+def dense_finished(run: Path) -> bool:
+    """A --dense-root run whose last.pt holds its last step (config.json's ``steps``)."""
+    try:
+        steps = int(json.loads((run / "config.json").read_text())["steps"])
+    except (FileNotFoundError, KeyError, ValueError):
+        return False
+    return train_done(run, steps)
+
+
+def commands(a: argparse.Namespace, tag: str, seed: int) -> list[Job]:
+    """The jobs of one (augmentation, seed): dense (unless --dense-root), continued control, pruned runs, evals."""
+    py, out = sys.executable, Path(a.out) / "runs" / f"{tag}-s{seed}"
+    common = ["--data", str(a.data), "--aug", AUGS[tag], "--preset", a.preset, "--seed", str(seed),
+              "--size", a.size, "--batch-size", str(a.batch_size), "--train-sequences", a.train_sequences,
+              "--device", a.device, "--no-progress"]
+    evaluate = [py, "-m", "integrations.sc_depth", "eval", "--data", str(a.data), "--vo-lengths", a.vo_lengths,
+                "--device", a.device]
+    jobs = []
+    if a.dense_root:
+        dense_run, dense_train = Path(a.dense_root) / f"{tag}-s{seed}", None
+    else:
+        dense_run = out / "dense"
+        dense_train = [py, "-m", "integrations.sc_depth", "train", *common, "--out", str(dense_run),
+                       "--steps", str(a.dense_steps), "--val-every", str(a.val_every), "--val-frames", str(a.val_frames)]
+    dense_eval = out / "dense-eval"
+    jobs.append(Job(f"{tag}-s{seed}/dense", dense_train, evaluate + ["--checkpoint", str(dense_run / "last.pt"),
+                                                                      "--out", str(dense_eval)],
+                    dense_run, dense_eval / "metrics.json", a.dense_steps))
+    extra = a.admm_steps + a.finetune_steps
+    for method in a.methods:
+        run = out / method
+        prune = ["--prune", "none"] if method == "dense-continued" else [
+            "--prune", method, "--sparsity", str(a.sparsity), "--admm-steps", str(a.admm_steps),
+            "--finetune-steps", str(a.finetune_steps), "--rho", str(a.rho)]
+        train = [py, "-m", "integrations.sc_depth", "train", *common, "--out", str(run), "--init", str(dense_run),
+                 "--steps", str(extra), "--val-every", "0", "--checkpoint-every", str(a.checkpoint_every), *prune]
+        jobs.append(Job(f"{tag}-s{seed}/{method}", train, evaluate + ["--checkpoint", str(run / "last.pt"),
+                                                                       "--out", str(run / "eval")],
+                        run, run / "eval" / "metrics.json", extra, after=[f"{tag}-s{seed}/dense"]))
+    return jobs
+
+
+def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path) -> list[str]:
+    """Run the jobs' commands as subprocesses, ``n_parallel`` at a time, dependencies first; returns failures."""
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    logs.mkdir(parents=True, exist_ok=True)
+    pending, running, done, failed = list(jobs), {}, set(), []
+    while pending or running:
+        for job in [j for j in pending if all(d in done for d in j.after)][:max(0, n_parallel - len(running))]:
+            pending.remove(job)
+            steps = job_steps(job)
+            if not steps:
+                done.add(job.name)
+                continue
+            log = (logs / (job.name.replace("/", "_") + ".log")).open("a")
+            print(f"[{time.strftime('%H:%M:%S')}] start {job.name}: {' / '.join(s[0] for s in steps)}", flush=True)
+            running[job.name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
+                                                                    stderr=subprocess.STDOUT))
+        time.sleep(0.5)
+        for name, (job, steps, log, proc) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            if proc.returncode != 0:
+                print(f"[{time.strftime('%H:%M:%S')}] FAILED {name} ({steps[0][0]}, exit {proc.returncode}); "
+                      f"see {log.name}", flush=True)
+                failed.append(name)
+                log.close()
+                del running[name]
+                pending = [j for j in pending if name not in j.after] + []  # its dependants cannot run
+                failed += [j.name for j in jobs if name in j.after and j.name not in failed]
+                continue
+            steps.pop(0)
+            if steps:
+                running[name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
+                                                                    stderr=subprocess.STDOUT))
+            else:
+                print(f"[{time.strftime('%H:%M:%S')}] done {name}", flush=True)
+                log.close()
+                done.add(name)
+                del running[name]
+    return failed
+
+
+def job_steps(job: Job) -> list[tuple[str, list[str]]]:
+    """What is left of a job: (train | resume, argv) and (eval, argv), skipping what is finished."""
+    steps = []
+    if job.train is not None and not train_done(job.run, job.total_steps):
+        resume = ["--resume"] if (job.run / "last.pt").is_file() else []
+        steps.append(("resume" if resume else "train", job.train + resume))
+    if steps or not job.metrics.is_file():
+        steps.append(("eval", job.eval))
+    return steps
+
+
+def read_row(job: Job, tag: str, seed: int, method: str) -> dict | None:
+    """One results.csv row from a finished job's metrics.json (and its sparsity.json), or None."""
+    if not job.metrics.is_file():
+        return None
+    m = json.loads(job.metrics.read_text())
+    odo = [v for v in m.get("odometry", {}).values() if "error" not in v]
+    row = {"aug": tag, "seed": seed, "method": method, **{k: m["depth"].get(k, math.nan) for k in COLUMNS[:3]}}
+    for k in COLUMNS[3:]:  # the mean over the test sequences (the world has one)
+        row[k] = statistics.fmean(v[k] for v in odo) if odo else math.nan
+    sparsity = job.run / "sparsity.json"
+    row["sparsity"] = json.loads(sparsity.read_text())["total"]["sparsity"] if sparsity.is_file() else 0.0
+    return row
+
+
+def table(rows: list[dict], a: argparse.Namespace) -> str:
+    """Thesis Tables 4.1/4.2's layout: per augmentation setting and method, mean ± std over the seeds."""
+    def cell(values: list[float], digits: int) -> str:
+        v = [x for x in values if not math.isnan(x)]
+        if not v:
+            return "n/a"
+        sd = statistics.stdev(v) if len(v) > 1 else 0.0
+        return f"{statistics.fmean(v):.{digits}f} ± {sd:.{digits}f}"
+
+    lines = [f"Pruning study: train on {a.train_sequences} of {a.data}, test on the held-out test sequence; "
+             f"{a.size}, batch {a.batch_size}, dense {a.dense_steps} steps, then {a.admm_steps} ADMM + "
+             f"{a.finetune_steps} fine-tuning steps (the continued control: {a.admm_steps + a.finetune_steps} dense "
+             f"steps); sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
+             f"mean ± std over seeds {a.seeds}.", "",
+             "| model | AugUndo | seeds | sparsity | abs_rel | rmse | a1 | t_rel (%) | r_rel (°/100m) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for tag in a.augs:
+        for method in ("dense", *a.methods):
+            sel = [r for r in rows if r["aug"] == tag and r["method"] == method]
+            if not sel:
+                continue
+            digits = {"abs_rel": 3, "rmse": 2, "a1": 3, "t_rel": 2, "r_rel": 2}
+            cells = [cell([r[k] for r in sel], digits[k]) for k in COLUMNS]
+            lines.append(f"| {TITLES.get(method, method)} | {'on' if tag == 'all' else 'off'} | {len(sel)} | "
+                         f"{statistics.fmean(r['sparsity'] for r in sel):.3f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", default="data/world64", help="the synthetic world (python -m integrations.world)")
+    p.add_argument("--out", default="runs/prune_study", help="runs, logs, results.csv, table.md")
+    p.add_argument("--table", default=None, help="markdown table file (default: OUT/table.md)")
+    p.add_argument("--dense-root", default=None, help="dense runs already trained as DIR/<all|none>-s<seed>/")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--augs", default="all,none", help="all = --aug augundo, none = --aug none")
+    p.add_argument("--methods", default="dense-continued,irregular,filter,pattern",
+                   help="besides the dense run: dense-continued, irregular, filter, pattern, pattern+connectivity")
+    p.add_argument("--train-sequences", default="seq_00", help="ONE training sequence, as in the thesis")
+    p.add_argument("--size", default="64x224")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--preset", default="kitti-mono")
+    p.add_argument("--dense-steps", type=int, default=300)
+    p.add_argument("--admm-steps", type=int, default=80)
+    p.add_argument("--finetune-steps", type=int, default=80)
+    p.add_argument("--sparsity", type=float, default=0.556)
+    p.add_argument("--rho", type=float, default=1e-2)
+    p.add_argument("--val-every", type=int, default=100, help="validation of the dense runs trained here")
+    p.add_argument("--val-frames", type=int, default=32)
+    p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of the pruned runs every N steps")
+    p.add_argument("--vo-lengths", default="10,20,40,60,80")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--jobs", type=int, default=2, help="subprocesses at once")
+    p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each subprocess")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    a.seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+    a.augs = [t for t in a.augs.split(",") if t.strip()]
+    a.methods = [m for m in a.methods.split(",") if m.strip()]
+    bad = [t for t in a.augs if t not in AUGS] + [m for m in a.methods if m not in (*METHODS[1:], "pattern+connectivity")]
+    if bad:
+        print(f"error: unknown --augs/--methods entries {bad}", file=sys.stderr)
+        return 2
+    if a.dense_root:
+        missing = [f"{t}-s{s}" for t in a.augs for s in a.seeds if not dense_finished(Path(a.dense_root) / f"{t}-s{s}")]
+        if missing:
+            print(f"error: --dense-root {a.dense_root}: no finished run (last.pt at config.json's steps) for "
+                  f"{', '.join(missing)}", file=sys.stderr)
+            return 1
+    out = Path(a.out)
+    plan = {(t, s): commands(a, t, s) for t in a.augs for s in a.seeds}
+    failed = run_jobs([j for jobs in plan.values() for j in jobs], a.jobs, a.threads, out / "logs")
+    rows = []
+    for (tag, seed), jobs in plan.items():
+        for job in jobs:
+            row = read_row(job, tag, seed, job.name.split("/", 1)[1])
+            if row is not None:
+                rows.append(row)
+    with (out / "results.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, ["aug", "seed", "method", *COLUMNS, "sparsity"])
+        w.writeheader()
+        w.writerows(rows)
+    text = table(rows, a)
+    path = Path(a.table) if a.table else out / "table.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    print(text)
+    print(f"wrote {out / 'results.csv'} and {path}" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# The pruning study (examples/prune_study.py) at 128x416 with thousands of steps, on one GPU, within ~10 minutes.
+#
+#   examples/prune_study_gpu.sh [OUT]          (default OUT: runs/prune_study_gpu)
+#
+# Scale: one seed, AugUndo on and off; per setting a 2000-step dense run, then from it
+# dense-continued / irregular / filter / pattern, each 500 ADMM + 500 fine-tuning steps
+# (12,000 training steps in all, batch 4), 4 jobs sharing the GPU. Not yet run (no GPU in this
+# project's sessions so far): time it once and adjust DENSE/ADMM/FT if the GPU is slower.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-runs/prune_study_gpu}
+PY=${PY:-.venv/bin/python}
+DATA=${DATA:-data/world128}
+DENSE=${DENSE:-2000}
+ADMM=${ADMM:-500}
+FT=${FT:-500}
+SEEDS=${SEEDS:-0}
+if [ ! -f "$DATA/world.json" ]; then  # the CPU study's world (/work/data/world64: 3 sequences of 150 frames, seed 3), at 128x416
+  "$PY" -m integrations.world --out "$DATA" --sequences 3 --frames 150 --seed 3 --moving-objects 2 --size 128x416 --no-progress
+fi
+exec "$PY" examples/prune_study.py --data "$DATA" --out "$OUT" --device cuda --size 128x416 --batch-size 4 \
+  --seeds "$SEEDS" --dense-steps "$DENSE" --admm-steps "$ADMM" --finetune-steps "$FT" \
+  --val-every 500 --checkpoint-every 250 --jobs 4 --threads 2 --vo-lengths 10,20,40,60,80

@@ -158,3 +158,13 @@ def test_bad_pruning_flags_exit_with_a_message(tiny_world, tmp_path, capsys, arg
 def test_init_with_another_encoder_is_refused(runs, tiny_world, tmp_path):
     with pytest.raises(ValueError, match="ResNet18 depth encoder, this run has --num-layers 50"):
         Trainer(opts(tiny_world, tmp_path / "r", init=str(runs["dense"]), num_layers=50))
+
+
+def test_export_help_shows_every_default(capsys):
+    from integrations.sc_depth.__main__ import main as cli
+
+    with pytest.raises(SystemExit):
+        cli(["export", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--shrink" in text and text.count("default:") + text.count("(required)") >= 3
+

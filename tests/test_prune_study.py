@@ -1,0 +1,95 @@
+"""examples/prune_study.py: the plan of runs, skipping and resuming, the table; one tiny end-to-end run (slow)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _study():
+    spec = importlib.util.spec_from_file_location("prune_study", ROOT / "examples" / "prune_study.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["prune_study"] = module  # its dataclass looks itself up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def _args(study, tmp_path, *extra):
+    a = study.build_parser().parse_args(["--data", "W", "--out", str(tmp_path / "o"), *extra])
+    a.seeds, a.augs, a.methods = [0], ["all", "none"], ["dense-continued", "irregular", "filter", "pattern"]
+    return a
+
+
+def test_every_method_starts_from_the_shared_dense_run_and_trains_as_long(tmp_path):
+    study = _study()
+    jobs = study.commands(_args(study, tmp_path), "all", 0)
+    assert [j.name for j in jobs] == ["all-s0/dense", "all-s0/dense-continued", "all-s0/irregular", "all-s0/filter",
+                                      "all-s0/pattern"]
+    dense = jobs[0]
+    assert dense.train[dense.train.index("--steps") + 1] == "300" and "--aug" in dense.train
+    assert dense.train[dense.train.index("--aug") + 1] == "augundo"
+    for j in jobs[1:]:
+        argv = j.train
+        assert argv[argv.index("--init") + 1] == str(dense.run) and argv[argv.index("--steps") + 1] == "160"
+        assert j.after == ["all-s0/dense"] and str(j.run / "last.pt") in j.eval
+        method = argv[argv.index("--prune") + 1]
+        assert method == ("none" if j.name.endswith("continued") else j.name.split("/")[1])
+    assert "--train-sequences" in dense.train and "seq_00" in dense.train
+    assert dense.eval[dense.eval.index("--vo-lengths") + 1] == "10,20,40,60,80"
+
+
+def test_dense_root_runs_are_reused_not_trained(tmp_path):
+    study = _study()
+    jobs = study.commands(_args(study, tmp_path, "--dense-root", str(tmp_path / "d")), "none", 1)
+    assert jobs[0].train is None and str(tmp_path / "d" / "none-s1" / "last.pt") in jobs[0].eval
+    assert all(j.train[j.train.index("--init") + 1] == str(tmp_path / "d" / "none-s1") for j in jobs[1:])
+    assert study.main(["--data", "W", "--out", str(tmp_path / "o"), "--dense-root", str(tmp_path / "d")]) == 1
+
+
+def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
+    study = _study()
+    job = study.commands(_args(study, tmp_path), "all", 0)[2]
+    assert [s[0] for s in study.job_steps(job)] == ["train", "eval"]
+    job.run.mkdir(parents=True)
+    (job.run / "last.pt").write_bytes(b"x")
+    (job.run / "log.csv").write_text("step,loss\n1,0.5\n2,0.4\n")
+    steps = study.job_steps(job)
+    assert [s[0] for s in steps] == ["resume", "eval"] and steps[0][1][-1] == "--resume"
+    (job.run / "log.csv").write_text("step,loss\n" + "".join(f"{i},0.4\n" for i in range(1, 161)))
+    assert [s[0] for s in study.job_steps(job)] == ["eval"]
+    job.metrics.parent.mkdir(parents=True)
+    job.metrics.write_text(json.dumps({"depth": {"abs_rel": 0.2, "rmse": 5.0, "a1": 0.7},
+                                       "odometry": {"seq_02": {"t_rel": 10.0, "r_rel": 3.0}}}))
+    assert study.job_steps(job) == []
+    row = study.read_row(job, "all", 0, "irregular")
+    assert row["abs_rel"] == 0.2 and row["t_rel"] == 10.0 and row["sparsity"] == 0.0
+
+
+def test_table_has_mean_and_spread_over_seeds(tmp_path):
+    study = _study()
+    a = _args(study, tmp_path)
+    rows = [{"aug": "all", "seed": s, "method": m, "abs_rel": 0.1 + 0.1 * s, "rmse": 5.0, "a1": 0.8, "t_rel": 10.0 + s,
+             "r_rel": math.nan, "sparsity": 0.556 if m != "dense" else 0.0}
+            for s in (0, 1) for m in ("dense", "pattern")]
+    text = study.table(rows, a)
+    assert "| Pattern pruned | on | 2 | 0.556 | 0.150 ± 0.071 | 5.00 ± 0.00 | 0.800 ± 0.000 | 10.50 ± 0.71 | n/a |" in text
+    assert "| SC-Depth (dense) | on | 2 | 0.000 |" in text and "| off |" not in text
+
+
+@pytest.mark.slow
+def test_tiny_study_runs_end_to_end(tiny_world, tmp_path):
+    study = _study()
+    out = tmp_path / "s"
+    assert study.main(["--data", str(tiny_world), "--out", str(out), "--seeds", "0", "--augs", "all",
+                       "--methods", "dense-continued,pattern", "--size", "64x224", "--batch-size", "1",
+                       "--dense-steps", "1", "--admm-steps", "1", "--finetune-steps", "1", "--val-every", "0",
+                       "--vo-lengths", "1,2", "--jobs", "2"]) == 0
+    text = (out / "table.md").read_text()
+    assert "Pattern pruned" in text and "SC-Depth (dense, continued)" in text
+    assert len((out / "results.csv").read_text().splitlines()) == 4

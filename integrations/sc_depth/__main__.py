@@ -13,6 +13,7 @@ COMMANDS = {
     "synth": ("integrations.world.dataset", "render the embedded synthetic driving world (= python -m integrations.world)"),
     "train": ("integrations.sc_depth.cli", "train SC-Depth (none|standard|naive|augundo)"),
     "eval": ("integrations.sc_depth.evaluate", "evaluate depth and visual odometry of a run"),
+    "ablate": ("integrations.sc_depth.ablate", "leave-one-out ablation and degree sweeps over augmentation codes"),
 }
 
 

@@ -59,6 +59,9 @@ class TrainOptions:
     preset: str = option("kitti-mono", "augundo preset for naive/augundo")
     disable: list[str] = option(help="paper codes to disable, e.g. ROT,TRN", factory=list, type=csv_arg,
                                 metavar="CODES")
+    degree: str | None = option(None, "naive/augundo: set the degree of augmentations, e.g. ROT:10,TRN:0.1 (the "
+                                "far end of each range; integrations/sc_depth/degrees.py lists the codes)",
+                                metavar="CODE:V,...", shown="the preset's")
     augment_refs: bool = option(False, "augundo: augment the reference frames' depth-net inputs too (yes), or only "
                                 "the target's as in AugUndo's Algorithm 1 (no; docs/training.md has the measurement)",
                                 type=yes_no_arg, metavar="yes|no")
@@ -210,12 +213,12 @@ def check_options(opts: TrainOptions) -> list[str]:
         problems.append("--pretrained with --num-layers 50: the pose net is a ResNet18 (as released) and needs "
                         "ImageNet ResNet18 weights too; pass --pose-pretrained PATH")
     if opts.aug in ("naive", "augundo"):
-        import augundo
+        from .degrees import build_pipeline
 
         try:
-            augundo.preset(opts.preset, disable=opts.disable)
+            build_pipeline(opts.preset, disable=opts.disable, degree=opts.degree)
         except ValueError as e:
-            problems.append(f"--preset/--disable: {e}")
+            problems.append(f"--preset/--disable/--degree: {e}")
     return problems
 
 

@@ -17,9 +17,8 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, DistributedSampler
 
-import augundo
-
 from ..world.layout import TripletDataset, validation_frames
+from .degrees import build_pipeline
 from .distributed import DataParallel, device_for
 from .metrics import depth_metrics
 from .model.losses import LossWeights, total_loss
@@ -66,7 +65,7 @@ class Trainer:
         self.optimizer = torch.optim.Adam([p for n in self.nets for p in n.parameters()], lr=opts.lr, betas=(0.9, 0.999))
         self.dp.broadcast(self.nets, with_parameters=True)  # every replica starts from rank 0's weights
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
-        self.pipe = augundo.preset(opts.preset, disable=opts.disable) if opts.aug in ("naive", "augundo") else None
+        self.pipe = build_pipeline(opts.preset, opts.disable, opts.degree) if opts.aug in ("naive", "augundo") else None
         self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + self.rank)
         self.train_set = train_set if train_set is not None else TripletDataset(
             opts.data, "train", size=opts.size, sequences=opts.train_sequences, max_frames=opts.max_frames)

@@ -1,0 +1,149 @@
+"""The ablation runner (``python -m integrations.sc_depth ablate``) and the trainer's ``--degree``."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import augundo
+from integrations.sc_depth import ablate
+from integrations.sc_depth.degrees import build_pipeline, parse_degrees
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--steps", "1", "--size", "64x96", "--batch-size", "2", "--max-frames", "8", "--val-every", "0",
+        "--min-valid", "100", "--no-progress"]
+EVAL = ["--vo-lengths", "1,2"]
+
+
+def _argv(world: Path, out: Path, *extra: str) -> list[str]:
+    return ["--data", str(world), "--out", str(out), "--codes", "FLP,ROT", "--seeds", "2", *EVAL, *TINY, *extra]
+
+
+def _rows(out: Path) -> list[dict]:
+    with (out / "results.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def done(tiny_world: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ablate") / "abl"
+    assert ablate.main(_argv(tiny_world, out)) == 0
+    return out
+
+
+def test_a_tiny_ablation_writes_every_output_with_the_right_rows(done):
+    rows = _rows(done)
+    assert sorted((r["variant"], r["seed"]) for r in rows) == sorted(
+        (v, s) for v in ("all", "-FLP", "-ROT") for s in ("0", "1"))
+    assert all(r["status"] == "ok" and r["steps"] == "1" for r in rows)
+    assert {r["disabled"] for r in rows if r["variant"] == "-ROT"} == {"ROT"}
+    assert all(0 < float(r["abs_rel"]) < 10 for r in rows)
+    table = (done / "table.md").read_text().splitlines()
+    assert table[0].split("|")[1:-1] == [" variant ", " BRI ", " CON ", " SAT ", " HUE ", " FLP ", " TRN ", " ROT ",
+                                         " abs_rel ", " rmse ", " a1 ", " t_rel ", " seeds "]
+    no_rot = next(line for line in table if line.startswith("| -ROT "))
+    cells = [c.strip() for c in no_rot.split("|")[1:-1]]
+    assert cells[1:8] == ["x", "x", "x", "x", "x", "x", ""] and cells[-1] == "2/2" and "±" in cells[8]
+    assert sum("**" in line.split("|")[9] for line in table[2:]) == 1  # one best abs_rel, in bold
+    assert (done / "ablation.png").stat().st_size > 1000
+    cfg = json.loads((done / "runs" / "no-FLP-s1" / "config.json").read_text())
+    assert cfg["aug"] == "augundo" and cfg["disable"] == ["FLP"] and cfg["seed"] == 1
+
+
+def test_a_rerun_does_no_training(done, tiny_world, monkeypatch):
+    import integrations.sc_depth.trainer as trainer
+
+    def refuse(*a, **k):
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(trainer, "train", refuse)
+    before = {p: p.stat().st_mtime_ns for p in done.glob("runs/*/last.pt")}
+    assert ablate.main(_argv(tiny_world, done)) == 0
+    assert {p: p.stat().st_mtime_ns for p in done.glob("runs/*/last.pt")} == before
+
+
+def test_a_failing_run_is_reported_and_the_others_complete(tiny_world, tmp_path, capsys):
+    out = tmp_path / "abl"
+    bad = out / "runs" / "no-ROT-s0"
+    bad.mkdir(parents=True)
+    (bad / "last.pt").write_bytes(b"not a checkpoint")  # resumed, and damaged
+    assert ablate.main(_argv(tiny_world, out, "--seeds", "1", "--codes", "ROT")) == 1
+    rows = {r["variant"]: r for r in _rows(out)}
+    assert rows["-ROT"]["status"] == "failed" and "last.pt" in rows["-ROT"]["error"]
+    assert rows["all"]["status"] == "ok"
+    assert "1 of 2 runs failed: no-ROT-s0" in capsys.readouterr().err
+    assert "| -ROT |" in (out / "table.md").read_text()  # listed, with dashes: 0/1 seeds
+
+
+def test_dry_run_lines_work_when_run_and_collect_merges_them(tiny_world, tmp_path, capsys):
+    out = tmp_path / "abl"
+    argv = _argv(tiny_world, out, "--seeds", "1", "--codes", "ROT", "--baselines", "none", "--dry-run",
+                 "--python", sys.executable)
+    assert ablate.main(argv) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and all(" train " in line and " && " in line and " eval " in line for line in lines)
+    assert not (out / "runs").exists()  # nothing ran
+    none_line = next(line for line in lines if "--aug none" in line)
+    subprocess.run(["bash", "-c", none_line], cwd=ROOT, check=True, capture_output=True)
+    assert ablate.main(["--collect", str(out)]) == 0
+    (row,) = _rows(out)
+    assert row["variant"] == "none" and row["status"] == "ok" and row["seconds"] == ""
+
+
+def test_collect_and_the_flags_give_clear_errors(tiny_world, tmp_path, capsys):
+    assert ablate.main(["--collect", str(tmp_path / "nothing")]) == 1
+    assert "no run folders" in capsys.readouterr().err
+    for extra, needle in ((["--codes", "RZD"], "not in preset 'kitti-mono'"),
+                          (["--baselines", "fancy"], "unknown fancy"),
+                          (["--sweep", "FLP:1"], "FLP has no degree"),
+                          (["--sweep", "ROT"], "expected CODE:v1,v2"),
+                          (["--seed", "3"], "set by the runner"),
+                          (["--stepz", "3"], "unknown or bad train option")):
+        with pytest.raises(SystemExit):
+            ablate.main(_argv(tiny_world, tmp_path / "x", *extra))
+        assert needle in capsys.readouterr().err
+
+
+def test_sweep_runs_are_named_by_degree_and_plotted(tiny_world, tmp_path):
+    out = tmp_path / "abl"
+    assert ablate.main(["--data", str(tiny_world), "--out", str(out), "--codes", "none", "--seeds", "1",
+                        "--sweep", "ROT:15", *EVAL, *TINY]) == 0
+    rows = {r["variant"]: r for r in _rows(out)}
+    assert set(rows) == {"all", "ROT=15"} and rows["ROT=15"]["degree"] == "ROT:15"
+    assert json.loads((out / "runs" / "deg-ROT-15-s0" / "config.json").read_text())["degree"] == "ROT:15"
+    assert (out / "sweep.png").stat().st_size > 1000
+
+
+def test_variant_folders_round_trip():
+    for v in ablate.plan(["FLP", "RZD"], ["standard", "none", "naive"], [("TRN", 0.2)]):
+        assert ablate.Variant.from_slug(v.slug) == v
+    with pytest.raises(ValueError, match="not a variant name"):
+        ablate.Variant.from_slug("fancy")
+
+
+# ------------------------------------------------------------------------------ --degree
+
+
+def test_degrees_replace_the_presets_range_or_append_the_op():
+    t = build_pipeline("kitti-mono", degree="ROT:10,BRI:0.2").transforms
+    assert [x for x in t if isinstance(x, augundo.Rotate)][0].range == (-10.0, 10.0)
+    assert [x for x in t if isinstance(x, augundo.Brightness)][0].range == (0.8, 1.2)
+    assert len(t) == len(augundo.preset("kitti-mono").transforms)
+    rz = build_pipeline("kitti-mono", degree="RZD:0.6").transforms[-1]
+    assert isinstance(rz, augundo.Resize) and rz.range == (0.6, 1.0) and rz.p == 0.5
+    merged = [x for x in build_pipeline("void-mono", degree="RZU:1.2").transforms if isinstance(x, augundo.Resize)]
+    assert len(merged) == 1 and merged[0].range == (0.8, 1.2)  # one resize decision, both sides
+    assert build_pipeline("kitti-completion", degree="RZD:0.5").transforms[-2].range == (0.5, 1.2)
+
+
+@pytest.mark.parametrize("text,needle", [("ROT", "expected CODE:VALUE"), ("FLP:1", "FLP has no degree"),
+                                         ("ROT:ten", "not a number"), ("RZD:1.2", "RZD takes a value in (0, 1)"),
+                                         ("BRI:1.5", "BRI takes a value in [0, 1]")])
+def test_bad_degrees_are_named(text, needle):
+    with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+        parse_degrees(text)
+    assert parse_degrees(None) == {} and parse_degrees("hue:0.05") == {"HUE": 0.05}

@@ -1,0 +1,28 @@
+#!/bin/bash
+# Part 1 of the ablation study (none / standard / naive / augundo, 3 seeds) at 128x416 and thousands
+# of steps, on one GPU, within a wall-clock limit. Runs are resumable: a second call continues, and
+# whatever finished is collected into $OUT/results.csv, table.md and ablation.png.
+#   bash examples/ablation_gpu.sh                      # defaults below (one H100: 2000 steps, 6 runs at once)
+#   STEPS=3000 LIMIT=1200 bash examples/ablation_gpu.sh
+set -u
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+DATA=${DATA:-data/world128}
+OUT=${OUT:-runs/ablation-gpu}
+STEPS=${STEPS:-2000}
+SIZE=${SIZE:-128x416}
+FRAMES=${FRAMES:-150}
+SEEDS=${SEEDS:-3}
+JOBS=${JOBS:-6}              # trainings at once on the one GPU (each is small)
+THREADS=${THREADS:-12}       # CPU threads split between them (data loading, augundo on the host)
+DEVICE=${DEVICE:-cuda}
+LIMIT=${LIMIT:-540}          # seconds for the trainings; the collect runs after it
+[ -d "$DATA" ] || "$PY" -m integrations.sc_depth synth --out "$DATA" --sequences 3 --frames "$FRAMES" \
+    --size "$SIZE" --seed 3 --no-progress
+timeout "$LIMIT" "$PY" -m integrations.sc_depth ablate --data "$DATA" --out "$OUT" --preset kitti-mono \
+    --codes none --baselines standard,naive,none --seeds "$SEEDS" --jobs "$JOBS" --threads "$THREADS" \
+    --steps "$STEPS" --size "$SIZE" --batch-size 4 --train-sequences seq_00 --val-every 250 \
+    --checkpoint-every 250 --device "$DEVICE" --workers 1
+echo "ablate exit status $? (124: stopped at the ${LIMIT}s limit; rerun to continue)"
+"$PY" -m integrations.sc_depth ablate --collect "$OUT"
+cat "$OUT/table.md"

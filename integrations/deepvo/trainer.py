@@ -1,0 +1,215 @@
+"""DeepVO training: random-length sub-sequences, Eq. 5, Adagrad, validation and early stop, exact resume.
+
+One step: draw B clips of one length (:class:`.data.Clips`), augment their colours (``--aug photometric``),
+predict a relative pose at every step with the LSTM starting from zero, and minimise Eq. 5,
+``MSE(positions) + kappa MSE(angles)`` (:func:`deepvo_loss`), with Adagrad at 0.001 (``--optimizer adam``
+allowed). Every ``--val-every`` steps the same loss on the val sequences (consecutive clips of
+``--max-length`` frames); ``best.pt`` keeps the best, and ``--patience`` validations without a better one
+stop the run (the paper's early stop). Run files are the SC-Depth trainer's (:mod:`integrations.sc_depth.runfiles`):
+config.json, log.csv, val.csv, an atomic last.pt with every RNG state, so ``--resume`` equals an
+uninterrupted run.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from ..sc_depth.runfiles import CsvLog, atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
+from .data import Clips, PhotometricAug, training_clips, validation_clips
+from .model import DeepVO, load_weights
+from .options import DeepVOOptions, resumable_options
+
+__all__ = ["deepvo_loss", "DeepVOTrainer", "train", "prepare_run", "LOG_FIELDS", "VAL_FIELDS", "CKPT_KEYS"]
+
+LOG_FIELDS = ["step", "loss", "t_mse", "r_mse", "length", "lr"]
+VAL_FIELDS = ["step", "loss", "t_mse", "r_mse", "best"]
+CKPT_KEYS = ("model", "optimizer", "step", "options", "aug_rng", "clip_rng")
+
+
+def deepvo_loss(pred: Tensor, target: Tensor, kappa: float = 100.0) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq. 5: ``MSE(p_hat, p) + kappa MSE(phi_hat, phi)`` over every step of every clip.
+
+    Eq. 5 sums the squared errors over the k steps and averages over the N clips; here both MSEs are
+    means over every element (as DeepVO-pytorch), i.e. Eq. 5 divided by 3 x steps: the same minimiser.
+
+    Args:
+        pred, target: (B, T, 6) ``[tx, ty, tz, rx, ry, rz]`` (metres, radians).
+        kappa: the angles' weight (the paper: 100).
+
+    Returns:
+        (loss, MSE of positions, MSE of angles), scalars.
+    """
+    if pred.shape != target.shape or pred.shape[-1] != 6:
+        raise ValueError(f"deepvo_loss: pred and target must be the same (..., 6), got {tuple(pred.shape)} "
+                         f"and {tuple(target.shape)}")
+    t_mse = torch.mean((pred[..., :3] - target[..., :3]) ** 2)
+    r_mse = torch.mean((pred[..., 3:] - target[..., 3:]) ** 2)
+    return t_mse + kappa * r_mse, t_mse, r_mse
+
+
+def prepare_run(opts: DeepVOOptions) -> None:
+    """Check the data, create RUN/ and write config.json (a resumed run keeps its config)."""
+    data, out = Path(opts.data), Path(opts.out)
+    if not data.is_dir():
+        raise FileNotFoundError(f"--data {data}: no such folder")
+    if opts.resume and not (out / "last.pt").exists():
+        raise FileNotFoundError(f"--resume: {out / 'last.pt'} does not exist")
+    if not opts.resume and out.exists() and any(out.glob("*.pt")):
+        raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if not opts.resume:
+        opts.save(out / "config.json")
+
+
+def make_optimizer(opts: DeepVOOptions, params) -> torch.optim.Optimizer:
+    if opts.optimizer == "adagrad":
+        return torch.optim.Adagrad(params, lr=opts.lr)
+    return torch.optim.Adam(params, lr=opts.lr)
+
+
+class DeepVOTrainer:
+    """Network, optimiser, clips and RNG states of one run; ``fit()`` trains to ``opts.steps`` or the early stop.
+
+    Args:
+        opts: the run's options.
+        clips: training clips to use instead of reading ``opts.data`` (tests); ``val`` likewise.
+    """
+
+    RESUMABLE = resumable_options()
+
+    def __init__(self, opts: DeepVOOptions, clips: Clips | None = None, val: Clips | None = None) -> None:
+        self.opts, self.out = opts, Path(opts.out)
+        self.device = torch.device(opts.device)
+        self.clips = clips if clips is not None else training_clips(opts.data, opts.size, opts.train_sequences,
+                                                                    opts.max_frames)
+        self.val = val if clips is not None else (validation_clips(opts.data, opts.size, opts.val_frames)
+                                                  if opts.val_every else None)
+        torch.manual_seed(opts.seed)  # initialisation and dropout
+        self.net = DeepVO(opts.size, opts.width, opts.hidden_size, opts.dropout, self.clips.mean_rgb()).to(self.device)
+        if opts.pretrained:
+            load_weights(self.net, opts.pretrained)
+        self.optimizer = make_optimizer(opts, self.net.parameters())
+        self.aug = PhotometricAug() if opts.aug == "photometric" else None
+        self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + 1)
+        self.clip_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + 2)
+        self.step, self.best, self.since_best, self.stopped = 0, math.inf, 0, False
+
+    # ------------------------------------------------------------------ one step (Eq. 5)
+
+    def train_step(self) -> dict[str, float]:
+        o = self.opts
+        self.net.train()
+        frames, labels = self.clips.sample(o.batch_size, o.min_length, o.max_length, self.clip_generator)
+        if self.aug is not None:
+            frames = self.aug(frames, self.aug_generator)
+        pred, _ = self.net(frames.to(self.device))
+        loss, t_mse, r_mse = deepvo_loss(pred, labels.to(self.device), o.kappa)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"step {self.step + 1}: non-finite loss ({loss.item()}); lower --lr")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"loss": loss.item(), "t_mse": t_mse.item(), "r_mse": r_mse.item(), "length": frames.shape[1],
+                "lr": self.optimizer.param_groups[0]["lr"]}
+
+    @torch.inference_mode()
+    def validate(self) -> dict[str, float] | None:
+        """Eq. 5 over consecutive clips of ``--max-length`` frames of the val sequences (weighted by steps)."""
+        if self.val is None:
+            return None
+        self.net.eval()
+        total, n = torch.zeros(3, dtype=torch.float64), 0
+        for frames, labels in self.val.windows(self.opts.max_length):
+            pred, _ = self.net(frames.to(self.device))
+            terms = deepvo_loss(pred, labels.to(self.device), self.opts.kappa)
+            total += torch.tensor([t.item() for t in terms], dtype=torch.float64) * labels.shape[1]
+            n += labels.shape[1]
+        self.net.train()
+        loss, t_mse, r_mse = (total / max(n, 1)).tolist()
+        return {"loss": loss, "t_mse": t_mse, "r_mse": r_mse}
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def save(self, name: str, weights_only: bool = False) -> None:
+        state = {"model": self.net.state_dict(), "step": self.step, "best_val": self.best, "options": asdict(self.opts),
+                 "since_best": self.since_best, "stopped": self.stopped}
+        if not weights_only:
+            state.update(optimizer=self.optimizer.state_dict(), clip_rng=self.clip_generator.get_state(),
+                         **rng_states(self.aug_generator))
+        atomic_write(self.out / name, lambda f: torch.save(state, f))
+
+    def load(self, path: Path) -> None:
+        """Continue from a last.pt: weights, optimiser, step, early-stop state and every RNG state."""
+        ckpt = read_checkpoint(path, CKPT_KEYS)
+        defaults = asdict(DeepVOOptions())
+        mine = asdict(self.opts)
+        changed = sorted(k for k, v in mine.items()
+                         if k not in self.RESUMABLE and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
+        if changed:
+            raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
+        self.net.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        set_rng_states(self.aug_generator, ckpt)
+        self.clip_generator.set_state(ckpt["clip_rng"])
+        self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
+        self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
+
+    # ------------------------------------------------------------------ the loop
+
+    def _validate_and_stop(self, val_log: CsvLog) -> None:
+        """Validate, keep best.pt, count validations without improvement (the early stop)."""
+        metrics = self.validate()
+        if metrics is None:
+            return
+        better = metrics["loss"] < self.best
+        if better:
+            self.best, self.since_best = metrics["loss"], 0
+            self.save("best.pt", weights_only=True)
+        else:
+            self.since_best += 1
+        val_log.write({"step": self.step, **metrics, "best": int(better)})
+        if self.opts.patience and self.since_best >= self.opts.patience:
+            self.stopped = True
+            print(f"early stop at step {self.step}: {self.since_best} validations without a better val loss "
+                  f"(best {self.best:.5f})", file=sys.stderr)
+
+    def fit(self) -> Path:
+        o = self.opts
+        log, val_log = CsvLog(self.out / "log.csv", True, LOG_FIELDS), CsvLog(self.out / "val.csv", True, VAL_FIELDS)
+        if o.resume and (self.out / "last.pt").exists():
+            self.load(self.out / "last.pt")
+            log.truncate_after(self.step)
+            val_log.truncate_after(self.step)
+        else:
+            log.start()
+            val_log.start()
+        bar = None
+        if o.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=o.steps, initial=self.step, desc=f"deepvo {o.aug}", unit="step", dynamic_ncols=True)
+        while self.step < o.steps and not self.stopped:
+            terms = self.train_step()
+            self.step += 1
+            log.write({"step": self.step, **terms})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix({k: f"{terms[k]:.4g}" for k in ("loss", "t_mse", "r_mse")})
+            if o.val_every and self.step % o.val_every == 0:
+                self._validate_and_stop(val_log)
+            if self.step % o.checkpoint_every == 0 or self.step == o.steps or self.stopped:
+                self.save("last.pt")
+        if bar is not None:
+            bar.close()
+        return self.out
+
+
+def train(opts: DeepVOOptions) -> Path:
+    """Train one run (the Python entry point of ``train``): check the data, write config, fit."""
+    prepare_run(opts)
+    return DeepVOTrainer(opts).fit()

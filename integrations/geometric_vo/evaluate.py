@@ -1,0 +1,99 @@
+"""Evaluate the geometric monocular VO on the test sequences (no training, seconds).
+
+``python -m integrations.geometric_vo eval --data DIR --out EVAL [--sequences a,b] [--vo-lengths 10,20,...]
+[--align scale,7dof] [--features fast|orb] [--size HxW]``
+
+Frames are read at their stored size (``--size`` resizes them, with ``cam.txt`` scaled as SC-Depth's
+loaders do). The trajectory has unit steps (monocular scale is unknown), so only aligned metrics mean
+anything: ``scale`` (SC-Depth's protocol) and ``7dof`` by default. The files are those of every VO eval
+here (:mod:`integrations.odometry`), plus, per sequence, how many pairs were degenerate (``"pairs"``).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+
+from ..args import csv_arg, int_list_arg, size_arg
+from ..odometry import align_list_arg, print_summary, write_outputs
+from ..sc_depth.evaluate import DEFAULT_LENGTHS
+from ..world.layout import load_image, read_sequence, read_split, scale_intrinsics
+from .vo import FEATURES, VOSettings, run_sequence, status_counts
+
+__all__ = ["evaluate", "main"]
+
+
+def _frames(seq, size):
+    for path in seq.frames:
+        image = load_image(path)
+        if size is not None and image.shape[:2] != tuple(size):
+            shrink = size[0] < image.shape[0]
+            image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        yield image
+
+
+def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = None,
+             vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("scale", "7dof"),
+             settings: VOSettings = VOSettings(), size: tuple[int, int] | None = None) -> dict:
+    """Run the VO over every sequence and write EVAL/; returns the metrics dict."""
+    names = sequences or read_split(data, "test")
+    trajectories, pairs, seconds = {}, {}, {}
+    for name in names:
+        seq = read_sequence(Path(data) / name)
+        shape = load_image(seq.frames[0]).shape[:2]
+        K = seq.K if size is None else scale_intrinsics(seq.K, shape, size)
+        start = time.perf_counter()
+        poses, results = run_sequence(_frames(seq, size), K, settings)
+        seconds[name] = round(time.perf_counter() - start, 3)
+        trajectories[name] = (seq.poses, poses)
+        pairs[name] = status_counts(results)
+    extra = {"method": "geometric_vo", "settings": asdict(settings), "pairs": pairs, "seconds": seconds,
+             "size": list(size) if size else "stored"}
+    return write_outputs(out, trajectories, tuple(vo_lengths), tuple(aligns), extra)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = VOSettings()
+    p = argparse.ArgumentParser(prog="python -m integrations.geometric_vo eval", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", required=True, metavar="DIR", help="SC-Depth-prepared folder (required)")
+    p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
+                   "(required)")
+    p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
+                   help="sequences to evaluate; None: the names in test.txt")
+    p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
+                   help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    p.add_argument("--align", type=align_list_arg, default=("scale", "7dof"), metavar="A,B",
+                   help="trajectory alignments (scale, 7dof; none and 6dof make no sense without scale), the first "
+                        "one in metrics.json's 'odometry' and the pictures")
+    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="resize the frames; None: as stored")
+    p.add_argument("--features", choices=FEATURES, default=d.features, help="corner detector")
+    p.add_argument("--max-features", type=int, default=d.max_features, metavar="N", help="corners per frame")
+    p.add_argument("--ransac-threshold", type=float, default=d.ransac_threshold, metavar="PX",
+                   help="RANSAC inlier distance to the epipolar line, pixels")
+    p.add_argument("--min-parallax", type=float, default=d.min_parallax, metavar="PX",
+                   help="median track length below which the camera stands still (identity)")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        settings = VOSettings(features=a.features, max_features=a.max_features, ransac_threshold=a.ransac_threshold,
+                              min_parallax=a.min_parallax)
+    except ValueError as e:
+        p.error(str(e))
+    try:
+        result = evaluate(a.data, a.out, a.sequences, a.vo_lengths, a.align, settings, a.size)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    for name, counts in result["pairs"].items():
+        print(f"{name}: pairs {counts}, {result['seconds'][name]} s")
+    print_summary(result, a.out)
+    return 0

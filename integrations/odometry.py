@@ -80,8 +80,9 @@ def write_outputs(out: str | Path, trajectories: dict[str, tuple[np.ndarray | No
     return result
 
 
-def print_summary(result: dict, out: str | Path, file=sys.stdout) -> None:
-    """One line per sequence and alignment: t_rel, r_rel, ATE."""
+def print_summary(result: dict, out: str | Path, file=None) -> None:
+    """One line per sequence and alignment: t_rel, r_rel, ATE (on ``file``, default stdout)."""
+    file = file or sys.stdout
     for align, seqs in result["odometry_by_align"].items():
         for name, m in seqs.items():
             if "error" not in m:

@@ -100,9 +100,10 @@ class Clips:
         count = sum(f.shape[0] * f.shape[2] * f.shape[3] for f in self.frames)
         return (total / count).float()
 
-    def sample(self, batch: int, min_length: int, max_length: int, generator: torch.Generator
-               ) -> tuple[Tensor, Tensor]:
-        """B clips of one random length L: frames (B, L, 3, H, W) and labels (B, L - 1, 6).
+    def draw(self, batch: int, min_length: int, max_length: int, generator: torch.Generator
+             ) -> tuple[int, list[tuple[int, int]]]:
+        """One length L in ``[min_length, max_length]`` (capped at the longest sequence) and B (sequence, start)
+        pairs, uniform over every start where L frames fit.
 
         Raises:
             ValueError: when no sequence has ``min_length`` frames.
@@ -111,19 +112,28 @@ class Clips:
         if longest < min_length:
             raise ValueError(f"the training sequences have at most {longest} frames, fewer than --min-length "
                              f"{min_length}")
-        hi = min(max_length, longest)
-        length = int(torch.randint(min_length, hi + 1, (), generator=generator))
+        length = int(torch.randint(min_length, min(max_length, longest) + 1, (), generator=generator))
         starts = [max(0, f.shape[0] - length + 1) for f in self.frames]  # starts that fit, per sequence
-        flat = torch.randint(0, sum(starts), (batch,), generator=generator).tolist()
-        frames, labels = [], []
-        for k in flat:
+        picks = []
+        for k in torch.randint(0, sum(starts), (batch,), generator=generator).tolist():
             i = 0
             while k >= starts[i]:
                 k -= starts[i]
                 i += 1
-            frames.append(self.frames[i][k:k + length])
-            labels.append(self.labels[i][k:k + length - 1])
-        return torch.stack(frames), torch.stack(labels)
+            picks.append((i, k))
+        return length, picks
+
+    def mean_pose(self) -> Tensor:
+        """(6,) mean label over every step of every sequence (the pose head's initial bias)."""
+        return torch.cat(self.labels).double().mean(0).float()
+
+    def sample(self, batch: int, min_length: int, max_length: int, generator: torch.Generator
+               ) -> tuple[Tensor, Tensor]:
+        """B clips of one random length L (:meth:`draw`): frames (B, L, 3, H, W) and labels (B, L - 1, 6)."""
+        length, picks = self.draw(batch, min_length, max_length, generator)
+        frames = torch.stack([self.frames[i][k:k + length] for i, k in picks])
+        labels = torch.stack([self.labels[i][k:k + length - 1] for i, k in picks])
+        return frames, labels
 
     def windows(self, length: int) -> list[tuple[Tensor, Tensor]]:
         """Consecutive clips of ``length`` frames sharing their end frames (validation), with labels."""

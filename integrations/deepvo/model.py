@@ -55,6 +55,8 @@ class DeepVO(nn.Module):
         hidden: LSTM hidden units per layer; None: ``round(1000 * width)``.
         dropout: dropout probability (CNN features, between and after the LSTM layers).
         mean_rgb: (3,) the training set's mean colour in [0, 1], subtracted from every frame.
+        mean_pose: (6,) the training labels' mean relative pose: the head's initial bias (None: zero), so the
+            untrained network predicts the mean motion (see ``_init``).
 
     Shape:
         - frames: (B, T, 3, H, W) float in [0, 1], T >= 2 consecutive frames.
@@ -68,7 +70,7 @@ class DeepVO(nn.Module):
     """
 
     def __init__(self, size: tuple[int, int], width: float = 1.0, hidden: int | None = None, dropout: float = 0.5,
-                 mean_rgb: Tensor | None = None) -> None:
+                 mean_rgb: Tensor | None = None, mean_pose: Tensor | None = None) -> None:
         super().__init__()
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
@@ -91,10 +93,15 @@ class DeepVO(nn.Module):
         self.lstm = nn.LSTM(self.feature_dim, self.hidden, num_layers=2, batch_first=True, dropout=dropout)
         self.head = nn.Linear(self.hidden, 6)
         self.register_buffer("mean_rgb", torch.zeros(3) if mean_rgb is None else torch.as_tensor(mean_rgb).float())
-        self._init()
+        self._init(mean_pose)
 
-    def _init(self) -> None:
-        """Kaiming convolutions, LSTM forget-gate bias 1 (as DeepVO-pytorch), a zero pose head bias."""
+    def _init(self, mean_pose: Tensor | None) -> None:
+        """Kaiming convolutions, LSTM forget-gate bias 1 (as DeepVO-pytorch), a small head starting at the mean pose.
+
+        The head's bias starts at the training labels' mean motion (about 1 m forward a frame here) and its
+        weights at a tenth of PyTorch's default: with Adagrad at 0.001 (steps of about lr each) a zero bias
+        takes ~1000 steps just to reach the mean speed, more than a CPU budget of a few hundred steps has.
+        """
         for m in self.cnn.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
@@ -104,7 +111,9 @@ class DeepVO(nn.Module):
                 with torch.no_grad():
                     p.zero_()
                     p[n:2 * n] = 1.0  # PyTorch's gate order: input, forget, cell, output
-        nn.init.zeros_(self.head.bias)
+        with torch.no_grad():
+            self.head.weight.mul_(0.1)
+            self.head.bias.copy_(torch.zeros(6) if mean_pose is None else torch.as_tensor(mean_pose).float())
 
     def encode(self, frames: Tensor) -> Tensor:
         """(B, T, 3, H, W) frames -> (B, T - 1, feature_dim) features of the stacked pairs (t, t+1)."""

@@ -90,7 +90,8 @@ class DeepVOTrainer:
         self.val = val if clips is not None else (validation_clips(opts.data, opts.size, opts.val_frames)
                                                   if opts.val_every else None)
         torch.manual_seed(opts.seed)  # initialisation and dropout
-        self.net = DeepVO(opts.size, opts.width, opts.hidden_size, opts.dropout, self.clips.mean_rgb()).to(self.device)
+        self.net = DeepVO(opts.size, opts.width, opts.hidden_size, opts.dropout, self.clips.mean_rgb(),
+                         self.clips.mean_pose()).to(self.device)
         if opts.pretrained:
             load_weights(self.net, opts.pretrained)
         self.optimizer = make_optimizer(opts, self.net.parameters())

@@ -34,12 +34,17 @@ FEATURES = ("fast", "orb")
 
 @dataclass(frozen=True)
 class VOSettings:
-    """The knobs of :func:`run_sequence` (defaults tuned on nothing: OpenCV's usual values)."""
+    """The knobs of :func:`run_sequence`.
+
+    OpenCV's usual values, except the FAST threshold (5, not 10) and the corners' spacing (3 px): the world's
+    textures are smooth, and at 64x224 the usual values leave ~80 corners (rotation errors of 1-2 degrees on
+    a rendered pair of a scene that is not a test sequence, ~0.2 degrees with these).
+    """
 
     features: str = "fast"
     max_features: int = 1500
-    min_distance: int = 5
-    fast_threshold: int = 10
+    min_distance: int = 3
+    fast_threshold: int = 5
     fb_threshold: float = 1.0
     ransac_threshold: float = 1.0
     ransac_prob: float = 0.999

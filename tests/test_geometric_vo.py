@@ -1,0 +1,91 @@
+"""The geometric monocular VO: a rendered two-view motion, degenerate pairs, the eval's files, bad input."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from integrations.geometric_vo.__main__ import main as cli
+from integrations.geometric_vo.vo import VOSettings, run_sequence, step
+from integrations.sc_depth.metrics import read_kitti_poses
+from integrations.world import build, render
+from integrations.world.scene import rot_x, rot_y
+
+SIZE = (128, 416)
+
+
+def _angle(rot: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(rot) - 1) / 2, -1, 1))))
+
+
+@pytest.fixture(scope="module")
+def two_views():
+    """Frames before and after a known motion (3 deg yaw, 1 deg pitch, 1 m forward, 0.2 m right), rendered
+    by the world's renderer from a static scene; the motion is the pose of view 1 in view 0."""
+    scene = build.build_scene([7, 0], 30, moving_objects=0)
+    motion = np.eye(4)
+    motion[:3, :3] = rot_y(np.radians(3.0)) @ rot_x(np.radians(1.0))
+    motion[:3, 3] = [0.2, 0.0, 1.0]
+    p0 = scene.poses[15]
+    K = render.kitti_intrinsics(*SIZE)
+    renderer = render.FrameRenderer(dataclasses.replace(scene, poses=np.stack([p0, p0 @ motion])), K, SIZE)
+    return renderer.render(0)[0], renderer.render(1)[0], K, motion
+
+
+def test_recovers_a_rendered_two_view_motion_within_a_degree(two_views):
+    a, b, K, motion = two_views
+    for features in ("fast", "orb"):
+        rel, status, tracks, inliers = step(a, b, K, VOSettings(features=features))
+        assert status == "ok" and inliers >= 50, (features, tracks, inliers)
+        assert _angle(rel[:3, :3].T @ motion[:3, :3]) < 1.0, features
+        assert np.linalg.norm(rel[:3, 3]) == pytest.approx(1.0)  # monocular: unit length
+        if features == "fast":  # the default; ORB's multi-scale corners give a noisier direction (~3-17 deg)
+            direction = motion[:3, 3] / np.linalg.norm(motion[:3, 3])
+            assert np.degrees(np.arccos(rel[:3, 3] @ direction)) < 5.0
+
+
+def test_degenerate_pairs_keep_the_previous_motion_or_stand_still(two_views):
+    a, b, K, motion = two_views
+    blank = np.full_like(a, 128)
+    poses, results = run_sequence([a, b, blank, b, b], K)
+    assert [r.status for r in results] == ["ok", "few_features", "few_features", "no_motion"]
+    assert np.allclose(results[1].rel, results[0].rel) and np.allclose(results[2].rel, results[0].rel)
+    assert np.allclose(results[3].rel, np.eye(4))  # no parallax: the camera stands still
+    assert poses.shape == (5, 4, 4) and np.allclose(poses[0], np.eye(4)) and np.allclose(poses[3], poses[4])
+    _, first = run_sequence([blank, blank], K)
+    assert first[0].status == "few_features" and np.allclose(first[0].rel, np.eye(4))  # nothing before: identity
+
+
+def test_eval_writes_the_files_of_every_vo_eval(tiny_world, tmp_path, capsys):
+    out = tmp_path / "eval"
+    assert cli(["eval", "--data", str(tiny_world), "--out", str(out), "--vo-lengths", "2,4,6"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    (seq,) = m["odometry"]
+    assert m["align"] == "scale" and set(m["odometry_by_align"]) == {"scale", "7dof"}
+    assert {"t_rel", "r_rel", "ate", "rpe_t", "rpe_r"} <= set(m["odometry"][seq])
+    assert sum(m["pairs"][seq].values()) == 11 and m["method"] == "geometric_vo"
+    assert read_kitti_poses(out / f"{seq}.txt").shape == (12, 4, 4)
+    assert (out / f"trajectory_{seq}.png").is_file()
+    assert "pairs" in capsys.readouterr().out
+
+
+def test_bad_input_gets_a_clear_error(tiny_world, tmp_path, capsys):
+    base = ["eval", "--out", str(tmp_path / "e")]
+    assert cli(base + ["--data", str(tmp_path / "missing")]) == 1
+    assert "test.txt not found" in capsys.readouterr().err
+    assert cli(base + ["--data", str(tiny_world), "--sequences", "seq_09"]) == 1
+    assert "seq_09 not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli(base + ["--data", str(tiny_world), "--max-features", "3"])
+    assert e.value.code == 2 and "max_features must be >= 8" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(base + ["--data", str(tiny_world), "--align", "sim3"])
+    assert "--align takes a comma list" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="features must be one of"):
+        VOSettings(features="sift")
+    with pytest.raises(ValueError, match="image must be"):
+        step(np.zeros((4, 4, 2), np.uint8), np.zeros((4, 4, 2), np.uint8), np.eye(3), VOSettings())
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        run_sequence([np.zeros((32, 32, 3), np.uint8)], np.eye(3))

@@ -1,0 +1,82 @@
+"""examples/vo_baselines.py: the same settings for every method, SC-Depth runs read from --scdepth-root, resume."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from integrations.sc_depth.metrics import write_kitti_poses
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("vo_baselines", ROOT / "examples" / "vo_baselines.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["vo_baselines"] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def _fake_scdepth_runs(root: Path, world: Path, seeds) -> None:
+    """SC-Depth evals as its eval writes them: the ground truth (a perfect run) and its metrics.json."""
+    gt = np.loadtxt(world / "seq_02" / "poses.txt").reshape(-1, 3, 4)
+    for name in ("standard", "all"):
+        for s in seeds:
+            ev = root / f"{name}-s{s}" / "eval"
+            ev.mkdir(parents=True)
+            write_kitti_poses(ev / "seq_02.txt", gt * np.array([1, 1, 1, 2.0]))  # any scale: aligned later
+            (ev / "metrics.json").write_text(json.dumps({"odometry": {}}))
+
+
+def test_every_learned_method_gets_the_same_frames_steps_batch_and_seeds(tmp_path):
+    ex = _example()
+    a = ex.build_parser().parse_args(["--out", str(tmp_path), "--seeds", "0,1,2", "--steps", "7", "--max-frames", "20"])
+    a.data = tmp_path / "world"
+    jobs = ex.make_jobs(a)
+    assert sorted(j.name for j in jobs) == sorted([f"{m}-s{s}" for m in ex.METHODS if m != "geometric"
+                                                   for s in (0, 1, 2)] + ["geometric"])
+    for job in jobs:
+        if job.name == "geometric":
+            continue
+        train = job.commands[0]
+        flags = dict(zip(train, train[1:]))  # each flag to the word after it
+        assert (flags["--steps"], flags["--batch-size"], flags["--size"], flags["--train-sequences"],
+                flags["--max-frames"]) == ("7", "4", "64x224", "seq_00", "20"), job.name
+        assert flags["--seed"] == job.name[-1]
+        assert "--vo-lengths" in job.commands[1]
+
+
+def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_path, capsys):
+    ex = _example()
+    world = tmp_path / "world"
+    shutil.copytree(tiny_world, world)
+    root = tmp_path / "scdepth"
+    _fake_scdepth_runs(root, world, (0, 1))
+    out = tmp_path / "out"
+    argv = ["--data", str(world), "--out", str(out), "--seeds", "0,1", "--steps", "2", "--size", "32x96",
+            "--deepvo-width", "0.125", "--deepvo-val-every", "1", "--vo-lengths", "2,4,6", "--jobs", "2",
+            "--scdepth-root", str(root), "--methods", "scdepth-standard,scdepth-augundo,deepvo-none,geometric"]
+    assert ex.main(argv) == 0
+    text = (out / "table.md").read_text()
+    lines = text.splitlines()
+    assert lines[0].startswith("| Seq. | SC-Depth standard t_rel (%)") and "DeepVO (unaligned) ATE (m)" in lines[0]
+    rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| seq_02") or
+            line.startswith("| mean")}
+    assert set(rows) == {"seq_02", "mean"}
+    assert rows["seq_02"].split(" | ")[1] == "0.00 ± 0.00"  # a perfect SC-Depth run, scale aligned, two seeds
+    assert "±" in rows["mean"] and (out / "trajectories.png").stat().st_size > 10_000
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["deepvo-none"]["scale"]["seq_02"]) == 2 and len(results["geometric"]["scale"]["seq_02"]) == 1
+    assert set(results["deepvo-none"]) == {"scale", "none"}
+    assert (out / "runs" / "deepvo-none-s1" / "eval" / "seq_02.txt").is_file()
+    capsys.readouterr()
+    assert ex.main(argv) == 0  # resumable: nothing left to run
+    assert "0 run(s) to do" in capsys.readouterr().out
+    shutil.rmtree(root / "all-s1")
+    assert ex.main(argv) == 1
+    assert "all-s1/eval/metrics.json does not exist" in capsys.readouterr().err

@@ -294,11 +294,15 @@ def test_bad_checkpoints_and_runs_get_clear_errors(tiny_world, tmp_path, capsys)
         train(opts(tiny_world, run, steps=2))
     with pytest.raises(ValueError, match="batch_size"):
         train(opts(tiny_world, run, steps=2, batch_size=1, resume=True))
+    weights = torch.load(run / "last.pt", weights_only=False)
+    torch.save({k: v for k, v in weights.items() if k != "optimizer"}, run / "last.pt")
+    with pytest.raises(ValueError, match="not a DeepVO last.pt .missing optimizer"):
+        train(opts(tiny_world, run, steps=2, resume=True))
     with pytest.raises(FileNotFoundError, match="last.pt does not exist"):
         train(opts(tiny_world, tmp_path / "none", resume=True))
     base = ["eval", "--data", str(tiny_world), "--out", str(tmp_path / "e")]
     sc = tmp_path / "sc.pt"
-    torch.save({"depth_net": {}, "pose_net": {}, "model": {}, "options": {"size": [64, 224]}}, sc)
+    torch.save({"depth_net": {}, "pose_net": {}, "options": {"size": [64, 224], "num_layers": 18}}, sc)
     assert cli(base + ["--checkpoint", str(sc)]) == 1
     assert "not a DeepVO checkpoint" in capsys.readouterr().err
     (tmp_path / "cut.pt").write_bytes((run / "last.pt").read_bytes()[:100])

@@ -32,9 +32,9 @@ __all__ = ["load_network", "predict_sequence", "evaluate", "main"]
 
 def load_network(path: Path, device: torch.device) -> tuple[DeepVO, dict]:
     """The network of a DeepVO checkpoint (best.pt / last.pt), in eval mode, and its options."""
-    ckpt = read_checkpoint(path, ("model", "options"))
-    o = ckpt["options"]
-    if "kappa" not in o or "width" not in o:
+    ckpt = read_checkpoint(path, ())
+    o = ckpt.get("options") if isinstance(ckpt.get("options"), dict) else {}
+    if "model" not in ckpt or "kappa" not in o or "width" not in o:
         raise ValueError(f"{path}: not a DeepVO checkpoint (an SC-Depth run?); train one with "
                          "python -m integrations.deepvo train")
     hidden = o.get("hidden") or max(1, round(1000 * o["width"]))

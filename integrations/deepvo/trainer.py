@@ -146,7 +146,10 @@ class DeepVOTrainer:
 
     def load(self, path: Path) -> None:
         """Continue from a last.pt: weights, optimiser, step, early-stop state and every RNG state."""
-        ckpt = read_checkpoint(path, CKPT_KEYS)
+        ckpt = read_checkpoint(path, ())
+        missing = [k for k in CKPT_KEYS if k not in ckpt]
+        if missing:
+            raise ValueError(f"--resume: {path} is not a DeepVO last.pt (missing {', '.join(missing)})")
         defaults = asdict(DeepVOOptions())
         mine = asdict(self.opts)
         changed = sorted(k for k, v in mine.items()

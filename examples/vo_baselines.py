@@ -188,14 +188,31 @@ def check_scdepth_root(a: argparse.Namespace) -> list[str]:
                 errors.append(f"--scdepth-root: {ev / 'metrics.json'} does not exist (run not finished or named "
                               f"differently; expected DIR/<standard|all>-s<seed>/eval/)")
                 continue
-            config = ev.parent / "config.json"
-            if config.is_file():
-                c = json.loads(config.read_text())
-                want = {"steps": a.steps, "batch_size": a.batch_size, "size": list(a.size),
-                        "train_sequences": list(a.train_sequences), "max_frames": a.max_frames, "seed": seed}
-                diff = {k: c.get(k) for k, v in want.items() if c.get(k) != v}
-                if diff:
-                    print(f"warning: {config} differs from this study's settings: {diff}", file=sys.stderr)
+            diff = config_diff(a, ev.parent / "config.json", seed)
+            if diff:
+                print(f"warning: {ev.parent / 'config.json'} differs from this study's settings: {diff}",
+                      file=sys.stderr)
+    return errors
+
+
+def config_diff(a: argparse.Namespace, config: Path, seed: int) -> dict:
+    """The shared settings in which a run's config.json differs from this study's ({} if it has none)."""
+    if not config.is_file():
+        return {}
+    c = json.loads(config.read_text())
+    want = {"steps": a.steps, "batch_size": a.batch_size, "size": list(a.size),
+            "train_sequences": list(a.train_sequences), "max_frames": a.max_frames, "seed": seed}
+    return {k: c.get(k) for k, v in want.items() if c.get(k) != v}
+
+
+def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
+    """Runs already in OUT must have this study's settings (a finished one would be skipped, not retrained)."""
+    errors = []
+    for job in jobs:
+        if job.run is not None:
+            diff = config_diff(a, job.run / "config.json", int(job.name.rsplit("-s", 1)[1]))
+            if diff:
+                errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
     return errors
 
 
@@ -328,7 +345,12 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     logs = a.out / "logs"
     logs.mkdir(exist_ok=True)
-    todo = [j for j in make_jobs(a) if not j.done]
+    jobs = make_jobs(a)
+    errors = check_own_runs(a, jobs)
+    if errors:
+        print("error: " + "\nerror: ".join(errors), file=sys.stderr)
+        return 1
+    todo = [j for j in jobs if not j.done]
     print(f"{len(todo)} run(s) to do, {a.jobs} at a time; logs in {logs}")
     failed = []
     with ThreadPoolExecutor(max_workers=a.jobs) as pool:

@@ -73,12 +73,9 @@ def train_done(run: Path, steps: int) -> bool:
     return (run / "last.pt").is_file() and last_logged_step(run) >= steps
 
 
-def dense_finished(run: Path) -> bool:
-    """A --dense-root run whose last.pt holds its last step (config.json's ``steps``)."""
-    try:
-        steps = int(json.loads((run / "config.json").read_text())["steps"])
-    except (FileNotFoundError, KeyError, ValueError):
-        return False
+def dense_finished(run: Path, steps: int) -> bool:
+    """A --dense-root run trained to ``--dense-steps`` (read from its log.csv: a run resumed with another
+    ``--steps`` keeps its first config.json)."""
     return train_done(run, steps)
 
 
@@ -249,9 +246,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown --augs/--methods entries {bad}", file=sys.stderr)
         return 2
     if a.dense_root:
-        missing = [f"{t}-s{s}" for t in a.augs for s in a.seeds if not dense_finished(Path(a.dense_root) / f"{t}-s{s}")]
+        missing = [f"{t}-s{s}" for t in a.augs for s in a.seeds if not dense_finished(Path(a.dense_root) / f"{t}-s{s}", a.dense_steps)]
         if missing:
-            print(f"error: --dense-root {a.dense_root}: no finished run (last.pt at config.json's steps) for "
+            print(f"error: --dense-root {a.dense_root}: no run trained to --dense-steps {a.dense_steps} for "
                   f"{', '.join(missing)}", file=sys.stderr)
             return 1
     out = Path(a.out)

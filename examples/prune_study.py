@@ -185,8 +185,9 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
         v = [x for x in values if not math.isnan(x)]
         if not v:
             return "n/a"
-        sd = statistics.stdev(v) if len(v) > 1 else 0.0
-        return f"{statistics.fmean(v):.{digits}f} ± {sd:.{digits}f}"
+        if len(v) == 1:  # one seed: no spread to show
+            return f"{v[0]:.{digits}f}"
+        return f"{statistics.fmean(v):.{digits}f} ± {statistics.stdev(v):.{digits}f}"
 
     lines = [f"Pruning study: train on {a.train_sequences} of {a.data}, test on the held-out test sequence; "
              f"{a.size}, batch {a.batch_size}, dense {a.dense_steps} steps, then {a.admm_steps} ADMM + "

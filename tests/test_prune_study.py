@@ -80,6 +80,8 @@ def test_table_has_mean_and_spread_over_seeds(tmp_path):
     text = study.table(rows, a)
     assert "| Pattern pruned | on | 2 | 0.556 | 0.150 ± 0.071 | 5.00 ± 0.00 | 0.800 ± 0.000 | 10.50 ± 0.71 | n/a |" in text
     assert "| SC-Depth (dense) | on | 2 | 0.000 |" in text and "| off |" not in text
+    one = study.table([r for r in rows if r["seed"] == 0], a)  # one seed: no spread shown, not a zero one
+    assert "| Pattern pruned | on | 1 | 0.556 | 0.100 | 5.00 | 0.800 | 10.00 | n/a |" in one
 
 
 @pytest.mark.slow

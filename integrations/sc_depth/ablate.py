@@ -311,7 +311,7 @@ def plot_ablation(path: Path, summary: list[dict]) -> Path:
     ax.bar(x, [s["abs_rel"] for s in rows], yerr=err, capsize=3, color=colours)
     ax.set_xticks(x, [s["variant"] for s in rows], rotation=45, ha="right")
     ax.set_ylabel("abs_rel (mean ± std over seeds)")
-    ax.set_title("leave-one-out ablation")
+    ax.set_title("abs_rel per variant (all = augundo, the whole preset)")
     fig.tight_layout()
     fig.savefig(path)
     return path

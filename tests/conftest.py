@@ -1,4 +1,4 @@
-"""Shared test data: one tiny synthetic world per test run, and one batch builder.
+"""Shared test data: one tiny synthetic world per test run, and one batch builder (``make_batch``).
 
 ``tiny_world`` is rendered once per session (3 sequences = train, val, test; 12 frames; 64x224;
 one moving car each) and read by the reader, world and trainer tests; a test that needs another
@@ -22,17 +22,32 @@ def tiny_world(tmp_path_factory) -> Path:
 
 
 def make_batch(b: int = 2, size: tuple[int, int] = (64, 96), refs: int = 2, seed: int = 0,
-               low: float = 0.0, high: float = 1.0) -> dict[str, torch.Tensor]:
-    """A random SC-Depth batch: ``image`` (B,3,H,W), ``ref_images`` (B,refs,3,H,W), ``intrinsics`` (B,3,3).
+               low: float = 0.0, high: float = 1.0, *, depth: tuple[float, float] | None = None,
+               sparse: float = 0.0, smooth: bool = False, focal: float | None = None) -> dict[str, torch.Tensor]:
+    """The one random batch of the tests: SC-Depth snippets and augundo batches alike.
 
-    Pixel values are uniform in [low, high); K is KITTI-like for the size (fx = 0.58 W, fy = 1.92 H,
-    principal point at the centre, OpenCV convention).
+    Keys: ``image`` (B,3,H,W), uniform in [low, high), or with ``smooth`` a low-frequency colour field
+    plus a little texture; ``ref_images`` (B,refs,3,H,W) when ``refs`` > 0; ``depth`` (B,1,H,W) uniform
+    over the ``depth`` range when one is given; ``sparse_depth`` (B,1,H,W): that depth at a
+    ``sparse`` fraction of the pixels, 0 elsewhere; ``intrinsics`` (B,3,3), OpenCV convention:
+    KITTI-like for the size (fx = 0.58 W, fy = 1.92 H) or fx = fy = ``focal``, principal point at
+    the centre.
     """
     g = torch.Generator().manual_seed(seed)
     h, w = size
-    k = torch.tensor([[0.58 * w, 0, (w - 1) / 2], [0, 1.92 * h, (h - 1) / 2], [0, 0, 1.0]])
-    return {
-        "image": low + (high - low) * torch.rand(b, 3, h, w, generator=g),
-        "ref_images": low + (high - low) * torch.rand(b, refs, 3, h, w, generator=g),
-        "intrinsics": k.repeat(b, 1, 1),
-    }
+    if smooth:
+        base = torch.nn.functional.interpolate(torch.rand(b, 3, max(1, h // 8), max(1, w // 8), generator=g),
+                                               size=(h, w), mode="bilinear", align_corners=False)
+        unit = 0.85 * base + 0.15 * torch.rand(b, 3, h, w, generator=g)
+    else:
+        unit = torch.rand(b, 3, h, w, generator=g)
+    fx, fy = (0.58 * w, 1.92 * h) if focal is None else (focal, focal)
+    k = torch.tensor([[fx, 0, (w - 1) / 2], [0, fy, (h - 1) / 2], [0, 0, 1.0]])
+    out = {"image": low + (high - low) * unit, "intrinsics": k.repeat(b, 1, 1)}
+    if refs:
+        out["ref_images"] = low + (high - low) * torch.rand(b, refs, 3, h, w, generator=g)
+    if depth is not None:
+        out["depth"] = depth[0] + (depth[1] - depth[0]) * torch.rand(b, 1, h, w, generator=g)
+        if sparse:
+            out["sparse_depth"] = torch.where(torch.rand(b, 1, h, w, generator=g) < sparse, out["depth"], 0.0)
+    return out

@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 import torch
+from conftest import make_batch
 
 import augundo
 from augundo import (
@@ -30,13 +31,9 @@ B, H, W = 2, 32, 64
 
 
 def batch(**overrides) -> dict:
-    g = torch.Generator().manual_seed(0)
-    d = {
-        "image": torch.rand(B, 3, H, W, generator=g),
-        "sparse_depth": torch.where(torch.rand(B, 1, H, W, generator=g) < 0.05, 5.0, 0.0),
-        "depth": 1 + torch.rand(B, 1, H, W, generator=g),
-        "intrinsics": torch.tensor([[100.0, 0, 31.5], [0, 100.0, 15.5], [0, 0, 1]]).repeat(B, 1, 1),
-    }
+    """conftest's batch (2 x 32x64, depth 1-2 m, 5% sparse points, fx = fy = 100) with keys replaced or
+    (None) removed."""
+    d = make_batch(B, (H, W), refs=0, depth=(1.0, 2.0), sparse=0.05, focal=100.0)
     d.update(overrides)
     return {k: v for k, v in d.items() if v is not None}
 

@@ -54,7 +54,7 @@ def _motorcycle() -> dict[str, np.ndarray]:
     return {"image": image, "depth": depth, "smooth": smooth}
 
 
-def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
+def motorcycle_batch(seed: int = 0) -> dict[str, torch.Tensor]:
     m = _motorcycle()
     g = torch.Generator().manual_seed(seed)
     image = torch.from_numpy(m["image"]).permute(0, 3, 1, 2).contiguous()
@@ -115,7 +115,7 @@ ALL_CASES = _case_ids()
 @functools.lru_cache(maxsize=None)
 def _run(case: str, geometric_only: bool = False):
     pipe, seed = build(case, geometric_only)
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = pipe(batch, generator=seed)
     return pipe, batch, out, record
 
@@ -519,7 +519,7 @@ def test_image_matches_opencv_warp_affine(case: str) -> None:
 
 
 def test_image_zeros_padding_matches_opencv_constant_border() -> None:
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = augundo.Pipeline([Rotate((20.0, 30.0), p=1.0)], image_padding="zeros")(batch, generator=2)
     t = lambda s: np.array([[1.0, 0.0, s], [0.0, 1.0, s], [0.0, 0.0, 1.0]])  # noqa: E731
     for b in range(B):
@@ -550,7 +550,7 @@ def test_mixed_batch_exact_samples_are_index_ops() -> None:
 
 
 def test_identity_is_exact_copy() -> None:
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = augundo.Pipeline([Rotate(p=0.0), Translate(0.2, p=0.0)])(batch, generator=0)
     for key in batch:
         assert torch.equal(out[key], batch[key])
@@ -572,7 +572,7 @@ def test_undo_does_not_blend_with_padding() -> None:
 
 
 def test_scale_depth_multiplies_by_zoom() -> None:
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = augundo.Pipeline([ResizeUp((1.25, 1.25), p=1.0)], scale_depth=True)(batch, generator=0)
     assert torch.allclose(record.zoom, torch.full((B,), 1.25, dtype=torch.float64))
     plain, _ = augundo.Pipeline([ResizeUp((1.25, 1.25), p=1.0)])(batch, generator=0)
@@ -601,7 +601,7 @@ def _changes(out: dict, batch: dict, b: int) -> bool:
 
 
 def test_per_sample_parameters_differ() -> None:
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = augundo.Pipeline([Rotate((-30.0, 30.0), p=1.0), augundo.Brightness((0.5, 1.5), p=1.0)])(
         batch, generator=0)
     angles = record.ops[0].params["angle"]
@@ -616,7 +616,7 @@ def test_changing_one_sample_does_not_change_another(name: str) -> None:
     """Contrast means, noise, patches and warps are per sample: editing sample 0 leaves 1..B-1 alone."""
     pipe = augundo.Pipeline(augundo.preset(name).transforms + [augundo.GaussianNoise((0.01, 0.05), p=1.0),
                                                                augundo.Gamma((0.8, 1.2), p=1.0)])
-    batch = make_batch()
+    batch = motorcycle_batch()
     out1, _ = pipe(batch, generator=11)
     edited = dict(batch)
     edited["image"] = batch["image"].clone()
@@ -631,7 +631,7 @@ def test_changing_one_sample_does_not_change_another(name: str) -> None:
 
 def test_point_removal_is_per_sample() -> None:
     pipe = augundo.Pipeline([augundo.PointRemoval((0.5, 0.5), p=1.0)])
-    batch = make_batch()
+    batch = motorcycle_batch()
     out1, _ = pipe(batch, generator=3)
     edited = dict(batch)
     edited["sparse_depth"] = batch["sparse_depth"].clone()
@@ -643,7 +643,7 @@ def test_point_removal_is_per_sample() -> None:
 @pytest.mark.parametrize("name", ["kitti-completion", "void-completion", "kitti-mono"])
 def test_same_seed_same_output_different_seed_different(name: str) -> None:
     pipe = augundo.preset(name)
-    batch = make_batch()
+    batch = motorcycle_batch()
     a, ra = pipe(batch, generator=5)
     b, rb = pipe(batch, generator=torch.Generator().manual_seed(5))
     c, rc = pipe(batch, generator=6)
@@ -670,7 +670,7 @@ def _replay_pipelines():
 @pytest.mark.parametrize("name", list(_replay_pipelines()))
 def test_replay_from_json_bit_for_bit(name: str) -> None:
     pipe = _replay_pipelines()[name]()
-    batch = make_batch()
+    batch = motorcycle_batch()
     out, record = pipe(batch, generator=21)
     text = json.dumps(record.to_dict())
     again = augundo.Record.from_dict(json.loads(text))
@@ -758,7 +758,7 @@ def test_multiscale_undo_agrees_with_full_resolution(case: str) -> None:
 @pytest.mark.parametrize("name", ["kitti-mono", "void-completion"])
 def test_half_precision_images(dtype: torch.dtype, name: str) -> None:
     pipe = augundo.preset(name)
-    batch = make_batch()
+    batch = motorcycle_batch()
     half = dict(batch, image=batch["image"].to(dtype))
     ref = dict(batch, image=half["image"].float())
     out_h, rec_h = pipe(half, generator=4)

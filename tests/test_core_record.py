@@ -8,20 +8,15 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import make_batch as _make_batch
 
 import augundo
 from augundo import HorizontalFlip, Resize, Rotate, Translate, geometry
 
 
-def make_batch(b: int = 3, h: int = 48, w: int = 96, seed: int = 0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    depth = 2 + 20 * torch.rand(b, 1, h, w, generator=g)
-    return {
-        "image": torch.rand(b, 3, h, w, generator=g),
-        "depth": depth,
-        "sparse_depth": torch.where(torch.rand(b, 1, h, w, generator=g) < 0.05, depth, 0.0),
-        "intrinsics": torch.tensor([[80.0, 0, 45.0], [0, 80.0, 21.0], [0, 0, 1]]).repeat(b, 1, 1),
-    }
+# conftest's one builder with this file's batch: 48x96, depth 2-22 m, 5% sparse points, fx = fy = 80
+def make_batch(b: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
+    return _make_batch(b, (48, 96), refs=0, seed=seed, depth=(2.0, 22.0), sparse=0.05, focal=80.0)
 
 
 GEOMETRY = [HorizontalFlip(p=0.5), Translate(0.1, p=1.0), Rotate((-20.0, 20.0), p=1.0), Resize((0.7, 1.3), p=1.0)]

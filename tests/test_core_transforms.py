@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import kornia.color as kc
 import kornia.enhance as ke
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import make_batch as _make_batch
 
 import augundo
 from augundo import (
@@ -36,15 +38,9 @@ def gray(x: torch.Tensor) -> torch.Tensor:
     return (x * LUMA.to(x)[None, :, None, None]).sum(1, keepdim=True)
 
 
-def make_batch(seed: int = 0, b: int = B, low: float = 0.0, high: float = 1.0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    # a smooth-ish colourful image: low-frequency colour fields plus a little texture
-    base = F.interpolate(torch.rand(b, 3, H // 8, W // 8, generator=g), size=(H, W), mode="bilinear", align_corners=False)
-    image = low + (high - low) * (0.85 * base + 0.15 * torch.rand(b, 3, H, W, generator=g))
-    depth = 1.0 + 30.0 * torch.rand(b, 1, H, W, generator=g)
-    sparse = torch.where(torch.rand(b, 1, H, W, generator=g) < 0.05, depth, torch.zeros(()))
-    k = torch.tensor([[200.0, 0.0, W / 2 - 0.5], [0.0, 200.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).repeat(b, 1, 1)
-    return {"image": image, "sparse_depth": sparse, "depth": depth, "intrinsics": k}
+# conftest's one builder with this file's batch: 4 x 64x224, a smooth colourful image, depth 1-31 m,
+# 5% sparse points, fx = fy = 200
+make_batch = partial(_make_batch, b=B, size=(H, W), refs=0, depth=(1.0, 31.0), sparse=0.05, smooth=True, focal=200.0)
 
 
 def one(transform, batch, seed=0):

@@ -1,16 +1,17 @@
 """Test-time augmentation: copies batched, undone, merged over the copies that saw each pixel."""
 from __future__ import annotations
 
+from functools import partial
+
 import pytest
 import torch
+from conftest import make_batch as _make_batch
 
 import augundo
 from augundo import HorizontalFlip, Resize, Rotate
 
-
-def make_batch(b: int = 2, h: int = 32, w: int = 64) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(0)
-    return {"image": torch.rand(b, 3, h, w, generator=g), "intrinsics": torch.eye(3).repeat(b, 1, 1)}
+# conftest's one builder, image and intrinsics only (32x64)
+make_batch = partial(_make_batch, size=(32, 64), refs=0)
 
 
 def equivariant(batch: dict) -> torch.Tensor:

@@ -182,7 +182,7 @@ def _in_process(targv: list[str], eargv: list[str]) -> None:
     from .trainer import train
 
     try:
-        opts = parse_train(targv)
+        opts = parse_train(targv + ["--no-progress"])  # the runner's bar and lines are the progress
         a = eval_parser().parse_args(eargv)
     except SystemExit as e:  # argparse's exit on a bad flag
         raise ValueError(f"train/eval rejected the options: {shlex.join(targv)} / {shlex.join(eargv)}") from e

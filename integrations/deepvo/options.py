@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import MISSING, asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
 
 from ..args import csv_arg, size_arg
-from ..sc_depth.options import _flag, _shown, option
+from ..sc_depth.options import option, options_parser, parse_options, range_problems, read_options_file
 from .data import AUGS
 
 __all__ = ["DeepVOOptions", "build_parser", "parse_train", "check_options", "resumable_options", "read_config",
@@ -80,59 +79,18 @@ def resumable_options() -> frozenset[str]:
 
 def read_config(path: str | Path) -> dict:
     """A run's ``config.json`` as a dict of options; ValueError naming the file if it is damaged."""
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{p}: no such config file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{p}: not a JSON config file ({e})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{p}: a config file must hold a JSON object of options, got {type(data).__name__}")
-    unknown = sorted(set(data) - {f.name for f in fields(DeepVOOptions)})
-    if unknown:
-        raise ValueError(f"{p}: unknown options {', '.join(unknown)} (not a DeepVO run's config.json?)")
-    if "size" in data:
-        data["size"] = tuple(data["size"])
-    return data
+    return read_options_file(DeepVOOptions, path, hint=" (not a DeepVO run's config.json?)")
 
 
 def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
     """The ``train`` parser, one flag per :class:`DeepVOOptions` field."""
-    defaults = defaults or {}
-    p = argparse.ArgumentParser(prog="python -m integrations.deepvo train",
-                                description="Train DeepVO (supervised RCNN visual odometry) on ground-truth poses.")
-    p.add_argument("--config", metavar="FILE", default=None,
-                   help="a run's config.json whose options become the defaults; flags given here win (default: none)")
-    for f in fields(DeepVOOptions):
-        m = f.metadata
-        default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
-        kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} (default: {_shown(default, m)})")
-        if m["action"]:
-            kw["action"] = m["action"]
-        else:
-            kw["type"] = m["type"] or (type(f.default) if f.default not in (None, MISSING) else str)
-            for key in ("choices", "metavar"):
-                if m[key]:
-                    kw[key] = m[key]
-        p.add_argument(m["flag"] or _flag(f.name), **kw)
-    return p
+    return options_parser(DeepVOOptions, "python -m integrations.deepvo train",
+                          "Train DeepVO (supervised RCNN visual odometry) on ground-truth poses.", defaults)
 
 
 def check_options(opts: DeepVOOptions) -> list[str]:
     """Every problem with ``opts``, each naming its flag."""
-    problems = []
-    for f in fields(DeepVOOptions):
-        v, m = getattr(opts, f.name), f.metadata
-        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
-            continue
-        flag = m["flag"] or _flag(f.name)
-        if m["low"] is not None and v < m["low"]:
-            problems.append(f"{flag} must be >= {m['low']}, got {v}")
-        if m["high"] is not None and v > m["high"]:
-            problems.append(f"{flag} must be <= {m['high']}, got {v}")
-        if m["above"] is not None and not v > m["above"]:
-            problems.append(f"{flag} must be > {m['above']}, got {v}")
+    problems = range_problems(opts)
     if opts.min_length > opts.max_length:
         problems.append(f"--min-length {opts.min_length} must be <= --max-length {opts.max_length}")
     if opts.max_frames is not None and opts.max_frames < opts.min_length:
@@ -148,21 +106,4 @@ def check_options(opts: DeepVOOptions) -> list[str]:
 
 def parse_train(argv: list[str]) -> DeepVOOptions:
     """Parse and validate; argparse exits with status 2 and a message naming the flag on bad input."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--config", default=None)
-    known, _ = pre.parse_known_args(argv)
-    defaults = {}
-    if known.config:
-        try:
-            defaults = read_config(known.config)
-        except (FileNotFoundError, ValueError) as e:
-            build_parser().error(f"--config: {e}")
-        defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}
-    parser = build_parser(defaults)
-    ns = vars(parser.parse_args(argv))
-    ns.pop("config")
-    opts = DeepVOOptions(**ns)
-    problems = check_options(opts)
-    if problems:
-        parser.error("; ".join(problems))
-    return opts
+    return parse_options(DeepVOOptions, argv, build_parser, read_config, check_options)

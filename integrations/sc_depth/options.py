@@ -158,8 +158,9 @@ def _shown(value: Any, meta: dict) -> str:
     return "none" if value is None or value == "" else str(value)
 
 
-def read_config(path: str | Path) -> dict:
-    """A run's ``config.json`` as a dict of known options; ValueError naming the file if it is damaged."""
+def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, hint: str = "") -> dict:
+    """A run's ``config.json`` as a dict of ``cls``'s options (``legacy`` fills options newer than the
+    run); ValueError naming the file if it is damaged. Shared by every trainer's ``--config``."""
     p = Path(path)
     try:
         data = json.loads(p.read_text())
@@ -169,45 +170,47 @@ def read_config(path: str | Path) -> dict:
         raise ValueError(f"{p}: not a JSON config file ({e})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{p}: a config file must hold a JSON object of options, got {type(data).__name__}")
-    known = {f.name for f in fields(TrainOptions)}
-    unknown = sorted(set(data) - known)
+    unknown = sorted(set(data) - {f.name for f in fields(cls)})
     if unknown:
-        raise ValueError(f"{p}: unknown options {', '.join(unknown)}")
-    data = {**LEGACY_DEFAULTS, **data}
+        raise ValueError(f"{p}: unknown options {', '.join(unknown)}{hint}")
+    data = {**(legacy or {}), **data}
     if "size" in data:
         data["size"] = tuple(data["size"])
     return data
 
 
-def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
-    """The ``train`` parser, one flag per :class:`TrainOptions` field; ``defaults`` override the fields'."""
-    defaults = defaults or {}
-    p = argparse.ArgumentParser(prog="python -m integrations.sc_depth train",
-                                description="Train SC-Depth v1 with none|standard|naive|augundo augmentation.")
+def read_config(path: str | Path) -> dict:
+    """A run's ``config.json`` as a dict of known options; ValueError naming the file if it is damaged."""
+    return read_options_file(TrainOptions, path, LEGACY_DEFAULTS)
+
+
+def options_parser(cls: type, prog: str, description: str, defaults: dict | None = None,
+                   types: dict[str, Callable[[str], Any]] | None = None) -> argparse.ArgumentParser:
+    """One flag per field of the options dataclass ``cls`` (made with :func:`option`), plus ``--config``;
+    ``defaults`` override the fields', ``types`` the parsers of some fields."""
+    defaults, types = defaults or {}, types or {}
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("--config", metavar="FILE", default=None,
                    help="a run's config.json whose options become the defaults; flags given here win (default: none)")
-    for f in fields(TrainOptions):
+    for f in fields(cls):
         m = f.metadata
         default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
         kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} (default: {_shown(default, m)})")
         if m["action"]:
             kw["action"] = m["action"]
         else:
-            kw["type"] = m["type"] or (type(f.default) if f.default not in (None, MISSING) else str)
-            if m["choices"]:
-                kw["choices"] = m["choices"]
-            if m["metavar"]:
-                kw["metavar"] = m["metavar"]
-        if f.name == "max_frames":
-            kw["type"] = int
+            kw["type"] = types.get(f.name) or m["type"] or (type(f.default) if f.default not in (None, MISSING) else str)
+            for key in ("choices", "metavar"):
+                if m[key]:
+                    kw[key] = m[key]
         p.add_argument(m["flag"] or _flag(f.name), **kw)
     return p
 
 
-def check_options(opts: TrainOptions) -> list[str]:
-    """Every problem with ``opts`` (ranges from the fields, then the checks that read files)."""
+def range_problems(opts: Any) -> list[str]:
+    """The numeric fields of an options dataclass outside their ``low``/``high``/``above`` bounds."""
     problems = []
-    for f in fields(TrainOptions):
+    for f in fields(opts):
         v, m = getattr(opts, f.name), f.metadata
         if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
@@ -218,6 +221,42 @@ def check_options(opts: TrainOptions) -> list[str]:
             problems.append(f"{flag} must be <= {m['high']}, got {v}")
         if m["above"] is not None and not v > m["above"]:
             problems.append(f"{flag} must be > {m['above']}, got {v}")
+    return problems
+
+
+def parse_options(cls: type, argv: list[str], build: Callable[..., argparse.ArgumentParser],
+                  read: Callable[[str], dict], check: Callable[[Any], list[str]]) -> Any:
+    """``--config`` defaults, then the flags, then ``check``; argparse exits with status 2 and a message."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(argv)
+    defaults = {}
+    if known.config:
+        try:
+            defaults = read(known.config)
+        except (FileNotFoundError, ValueError) as e:
+            build().error(f"--config: {e}")
+        defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}  # a new run of the same setup
+    parser = build(defaults)
+    ns = vars(parser.parse_args(argv))
+    ns.pop("config")
+    opts = cls(**ns)
+    problems = check(opts)
+    if problems:
+        parser.error("; ".join(problems))
+    return opts
+
+
+def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
+    """The ``train`` parser, one flag per :class:`TrainOptions` field; ``defaults`` override the fields'."""
+    return options_parser(TrainOptions, "python -m integrations.sc_depth train",
+                          "Train SC-Depth v1 with none|standard|naive|augundo augmentation.", defaults,
+                          types={"max_frames": int})
+
+
+def check_options(opts: TrainOptions) -> list[str]:
+    """Every problem with ``opts`` (ranges from the fields, then the checks that read files)."""
+    problems = range_problems(opts)
     if not opts.data:
         problems.append("--data is required (or a --config that names it)")
     if not opts.out:
@@ -243,21 +282,4 @@ def check_options(opts: TrainOptions) -> list[str]:
 
 def parse_train(argv: list[str]) -> TrainOptions:
     """Parse and validate; argparse exits with status 2 and a message on bad flags or a bad --config."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--config", default=None)
-    known, _ = pre.parse_known_args(argv)
-    defaults = {}
-    if known.config:
-        try:
-            defaults = read_config(known.config)
-        except (FileNotFoundError, ValueError) as e:
-            build_parser().error(f"--config: {e}")
-        defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}  # a new run of the same setup
-    parser = build_parser(defaults)
-    ns = vars(parser.parse_args(argv))
-    ns.pop("config")
-    opts = TrainOptions(**ns)
-    problems = check_options(opts)
-    if problems:
-        parser.error("; ".join(problems))
-    return opts
+    return parse_options(TrainOptions, argv, build_parser, read_config, check_options)

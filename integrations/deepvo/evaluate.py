@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..args import csv_arg, int_list_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
-from ..sc_depth.evaluate import DEFAULT_LENGTHS, find_checkpoint
+from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
 from ..sc_depth.runfiles import read_checkpoint
 from ..world.layout import read_sequence, read_split
 from .data import load_frames, vectors_to_poses
@@ -79,15 +78,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m integrations.deepvo eval", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", required=True, metavar="DIR", help="SC-Depth-prepared folder (required)")
-    p.add_argument("--checkpoint", required=True, metavar="RUN",
-                   help="run folder (best.pt, else last.pt) or a .pt file (required)")
-    p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
-                   "(required)")
-    p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
-                   help="sequences to evaluate; None: the names in test.txt")
-    p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
-                   help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    add_eval_args(p)
     p.add_argument("--align", type=align_list_arg, default=("none", "scale", "7dof"), metavar="A,B",
                    help="trajectory alignments (none, scale, 7dof, 6dof), the first one in metrics.json's "
                         "'odometry' and the pictures")

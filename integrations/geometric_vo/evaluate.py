@@ -18,9 +18,9 @@ from pathlib import Path
 
 import cv2
 
-from ..args import csv_arg, int_list_arg, size_arg
+from ..args import size_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
-from ..sc_depth.evaluate import DEFAULT_LENGTHS
+from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
 from ..world.layout import load_image, read_sequence, read_split, scale_intrinsics
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
 
@@ -60,13 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = VOSettings()
     p = argparse.ArgumentParser(prog="python -m integrations.geometric_vo eval", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--data", required=True, metavar="DIR", help="SC-Depth-prepared folder (required)")
-    p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
-                   "(required)")
-    p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
-                   help="sequences to evaluate; None: the names in test.txt")
-    p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
-                   help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    add_eval_args(p, checkpoint=False)
     p.add_argument("--align", type=align_list_arg, default=("scale", "7dof"), metavar="A,B",
                    help="trajectory alignments (scale, 7dof; none and 6dof make no sense without scale), the first "
                         "one in metrics.json's 'odometry' and the pictures")

@@ -162,18 +162,26 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     return result
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m integrations.sc_depth eval", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+def add_eval_args(p: argparse.ArgumentParser, checkpoint: bool = True) -> argparse.ArgumentParser:
+    """The flags every odometry/depth eval shares: --data, --checkpoint (when it reads a run), --out,
+    --sequences, --vo-lengths."""
     p.add_argument("--data", required=True, metavar="DIR", help="SC-Depth-prepared folder (required)")
-    p.add_argument("--checkpoint", required=True, metavar="RUN",
-                   help="run folder (best.pt, else last.pt) or a .pt file (required)")
+    if checkpoint:
+        p.add_argument("--checkpoint", required=True, metavar="RUN",
+                       help="run folder (best.pt, else last.pt) or a .pt file (required)")
     p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
                    "(required)")
     p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
                    help="sequences to evaluate; None: the names in test.txt")
     p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
                    help="KITTI segment lengths in metres (short sequences need shorter ones)")
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m integrations.sc_depth eval", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_eval_args(p)
     p.add_argument("--tta", type=int, default=0, metavar="N",
                    help="test-time augmentation of the depth: N copies (the frame and N-1 augmented), undone and "
                         "averaged with augundo.tta; 0 or 1: off")

@@ -38,6 +38,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
+
 AUGS = {"all": "augundo", "none": "none"}  # run-folder tag -> train --aug
 METHODS = ("dense", "dense-continued", "irregular", "filter", "pattern")
 COLUMNS = ("abs_rel", "rmse", "a1", "t_rel", "r_rel")
@@ -176,6 +179,7 @@ def read_row(job: Job, tag: str, seed: int, method: str) -> dict | None:
         row[k] = statistics.fmean(v[k] for v in odo) if odo else math.nan
     sparsity = job.run / "sparsity.json"
     row["sparsity"] = json.loads(sparsity.read_text())["total"]["sparsity"] if sparsity.is_file() else 0.0
+    row["trapped"] = trapped(job.run / "log.csv")  # ended in the degenerate early phase (docs/training.md)
     return row
 
 
@@ -194,8 +198,8 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
              f"{a.finetune_steps} fine-tuning steps (the continued control: {a.admm_steps + a.finetune_steps} dense "
              f"steps); sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
              f"mean ± std over seeds {a.seeds}.", "",
-             "| model | AugUndo | seeds | sparsity | abs_rel | rmse | a1 | t_rel (%) | r_rel (°/100m) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| model | AugUndo | seeds | sparsity | abs_rel | rmse | a1 | t_rel (%) | r_rel (°/100m) | trapped |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for tag in a.augs:
         for method in ("dense", *a.methods):
             sel = [r for r in rows if r["aug"] == tag and r["method"] == method]
@@ -204,7 +208,8 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
             digits = {"abs_rel": 3, "rmse": 2, "a1": 3, "t_rel": 2, "r_rel": 2}
             cells = [cell([r[k] for r in sel], digits[k]) for k in COLUMNS]
             lines.append(f"| {TITLES.get(method, method)} | {'on' if tag == 'all' else 'off'} | {len(sel)} | "
-                         f"{statistics.fmean(r['sparsity'] for r in sel):.3f} | " + " | ".join(cells) + " |")
+                         f"{statistics.fmean(r['sparsity'] for r in sel):.3f} | " + " | ".join(cells) +
+                         f" | {trapped_count([r.get('trapped') for r in sel])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -262,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             if row is not None:
                 rows.append(row)
     with (out / "results.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, ["aug", "seed", "method", *COLUMNS, "sparsity"])
+        w = csv.DictWriter(f, ["aug", "seed", "method", *COLUMNS, "sparsity", "trapped"])
         w.writeheader()
         w.writerows(rows)
     text = table(rows, a)

@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 from integrations.args import csv_arg, int_list_arg, size_arg  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
+from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import read_sequence, read_split  # noqa: E402
 
 METHODS = {  # key: (label, family, variant)
@@ -281,15 +282,19 @@ def table(a: argparse.Namespace, results: dict) -> str:
 
 
 def long_table(a: argparse.Namespace, results: dict, cols: list[tuple[str, str]], tests: list[str]) -> str:
-    """The same numbers one method a row (easier to read than Table II's width), with the RPE."""
-    lines = ["| Method | align | Seq. | t_rel (%) | r_rel (°/100m) | ATE (m) | RPE t (m) | RPE r (°) | runs |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    """The same numbers one method a row (easier to read than Table II's width), with the RPE and, for
+    SC-Depth, how many of its runs ended in the degenerate early phase (docs/training.md)."""
+    lines = ["| Method | align | Seq. | t_rel (%) | r_rel (°/100m) | ATE (m) | RPE t (m) | RPE r (°) | runs | trapped |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for k, al in cols:
         for s in tests:
             per = results[k][al][s]
             cells = [_cell([r[m] for r in per], d) for m, d in
                      (("t_rel", 2), ("r_rel", 2), ("ate", 3), ("rpe_t", 3), ("rpe_r", 3))]
-            lines.append(f"| {METHODS[k][0]} | {al} | {s} | " + " | ".join(cells) + f" | {len(per)} |")
+            flags = [trapped(Path(r["file"]).parent.parent / "log.csv") for r in per] \
+                if METHODS[k][1] == "sc_depth" else []  # RUN/eval/<seq>.txt -> RUN/log.csv
+            lines.append(f"| {METHODS[k][0]} | {al} | {s} | " + " | ".join(cells) + f" | {len(per)} | "
+                         f"{trapped_count(flags)} |")
     return "\n".join(lines) + "\n"
 
 

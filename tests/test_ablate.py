@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -44,10 +45,13 @@ def test_a_tiny_ablation_writes_every_output_with_the_right_rows(done):
     assert all(0 < float(r["abs_rel"]) < 10 for r in rows)
     table = (done / "table.md").read_text().splitlines()
     assert table[0].split("|")[1:-1] == [" variant ", " BRI ", " CON ", " SAT ", " HUE ", " FLP ", " TRN ", " ROT ",
-                                         " abs_rel ", " rmse ", " a1 ", " t_rel ", " seeds "]
+                                         " abs_rel ", " rmse ", " a1 ", " t_rel ", " seeds ",
+                                         " trapped "]
     no_rot = next(line for line in table if line.startswith("| -ROT "))
     cells = [c.strip() for c in no_rot.split("|")[1:-1]]
-    assert cells[1:8] == ["x", "x", "x", "x", "x", "x", ""] and cells[-1] == "2/2" and "±" in cells[8]
+    assert cells[1:8] == ["x", "x", "x", "x", "x", "x", ""] and cells[-2] == "2/2" and "±" in cells[8]
+    assert re.fullmatch(r"[0-2]/2", cells[-1])  # trapped, of the 2 runs (each log has t_fwd and t_norm)
+    assert {r["trapped"] for r in rows} <= {"True", "False"}
     assert sum("**" in line.split("|")[9] for line in table[2:]) == 1  # one best abs_rel, in bold
     assert (done / "ablation.png").stat().st_size > 1000
     cfg = json.loads((done / "runs" / "no-FLP-s1" / "config.json").read_text())
@@ -147,3 +151,22 @@ def test_bad_degrees_are_named(text, needle):
     with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
         parse_degrees(text)
     assert parse_degrees(None) == {} and parse_degrees("hue:0.05") == {"HUE": 0.05}
+
+
+def test_trapped_reads_the_end_of_a_log(tmp_path):
+    from integrations.sc_depth.stats import trapped, trapped_count
+
+    def log(rows: list[tuple[float, float]], header: str = "step,t_norm,t_fwd,skipped") -> Path:
+        path = tmp_path / f"log{len(list(tmp_path.iterdir()))}.csv"
+        path.write_text(header + "\n" + "".join(f"{i},{n},{f},0\n" for i, (n, f) in enumerate(rows, 1)))
+        return path
+
+    escaped_late = [(0.01, 0.0)] * 100 + [(0.01, 0.009)] * 50  # order learned over the last 50 steps
+    assert trapped(log(escaped_late)) is False
+    assert trapped(log(escaped_late[:100])) is True  # order-blind: |t_fwd| < 0.1 t_norm
+    assert trapped(log([(0.01, 0.009)] * 100 + [(0.01, 0.0)] * 50)) is True  # fell back in
+    assert trapped(log([(0.01, -0.002)] * 60)) is False  # backwards but order-aware: not the phase
+    assert trapped(log([(0.01, 0.0)] * 10 + [(float("nan"), float("nan"))] * 60)) is True  # skipped rows ignored
+    assert trapped(log([(0.01, 0.0)] * 3, header="step,loss,photo,skipped")) is None  # no diagnostics
+    assert trapped(tmp_path / "missing.csv") is None
+    assert trapped_count([True, False, None, True]) == "2/3" and trapped_count([None]) == "-"

@@ -69,19 +69,20 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
     assert study.job_steps(job) == []
     row = study.read_row(job, "all", 0, "irregular")
     assert row["abs_rel"] == 0.2 and row["t_rel"] == 10.0 and row["sparsity"] == 0.0
+    assert row["trapped"] is None  # a log without the diagnostics: unknown, not "not trapped"
 
 
 def test_table_has_mean_and_spread_over_seeds(tmp_path):
     study = _study()
     a = _args(study, tmp_path)
     rows = [{"aug": "all", "seed": s, "method": m, "abs_rel": 0.1 + 0.1 * s, "rmse": 5.0, "a1": 0.8, "t_rel": 10.0 + s,
-             "r_rel": math.nan, "sparsity": 0.556 if m != "dense" else 0.0}
+             "r_rel": math.nan, "sparsity": 0.556 if m != "dense" else 0.0, "trapped": s == 0}
             for s in (0, 1) for m in ("dense", "pattern")]
     text = study.table(rows, a)
-    assert "| Pattern pruned | on | 2 | 0.556 | 0.150 ± 0.071 | 5.00 ± 0.00 | 0.800 ± 0.000 | 10.50 ± 0.71 | n/a |" in text
+    assert "| Pattern pruned | on | 2 | 0.556 | 0.150 ± 0.071 | 5.00 ± 0.00 | 0.800 ± 0.000 | 10.50 ± 0.71 | n/a | 1/2 |" in text
     assert "| SC-Depth (dense) | on | 2 | 0.000 |" in text and "| off |" not in text
     one = study.table([r for r in rows if r["seed"] == 0], a)  # one seed: no spread shown, not a zero one
-    assert "| Pattern pruned | on | 1 | 0.556 | 0.100 | 5.00 | 0.800 | 10.00 | n/a |" in one
+    assert "| Pattern pruned | on | 1 | 0.556 | 0.100 | 5.00 | 0.800 | 10.00 | n/a | 1/1 |" in one
 
 
 @pytest.mark.slow

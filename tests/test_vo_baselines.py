@@ -31,6 +31,9 @@ def _fake_scdepth_runs(root: Path, world: Path, seeds) -> None:
             ev.mkdir(parents=True)
             write_kitti_poses(ev / "seq_02.txt", gt * np.array([1, 1, 1, 2.0]))  # any scale: aligned later
             (ev / "metrics.json").write_text(json.dumps({"odometry": {}}))
+            t_fwd = 0.0 if name == "standard" else 0.01  # standard's runs "trapped", augundo's not
+            (ev.parent / "log.csv").write_text("step,t_norm,t_fwd\n" + "".join(
+                f"{i},0.01,{t_fwd}\n" for i in range(1, 61)))
 
 
 def test_every_learned_method_gets_the_same_frames_steps_batch_and_seeds(tmp_path):
@@ -70,6 +73,9 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
     assert set(rows) == {"seq_02", "mean"}
     assert rows["seq_02"].split(" | ")[1] == "0.00 ± 0.00"  # a perfect SC-Depth run, scale aligned, two seeds
     assert "±" in rows["mean"] and (out / "trajectories.png").stat().st_size > 10_000
+    trapped = {line.split(" | ")[0].strip("| "): line.split(" | ")[-1].strip(" |") for line in lines
+               if line.startswith("| SC-Depth") or line.startswith("| DeepVO | scale")}
+    assert trapped == {"SC-Depth standard": "2/2", "SC-Depth augundo": "0/2", "DeepVO": "-"}
     results = json.loads((out / "results.json").read_text())
     assert len(results["deepvo-none"]["scale"]["seq_02"]) == 2 and len(results["geometric"]["scale"]["seq_02"]) == 1
     assert set(results["deepvo-none"]) == {"scale", "none"}

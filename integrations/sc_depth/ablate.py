@@ -16,7 +16,9 @@ variant         folder          what is trained
 A run whose ``eval/metrics.json`` exists is done and skipped; a killed run is resumed from its
 ``last.pt``; a failing run is recorded in its ``result.json`` and the others go on. ``--collect OUT``
 rebuilds ``results.csv``, ``table.md``, ``ablation.png`` (and ``sweep.png``) from the run folders
-alone, so runs made elsewhere from the ``--dry-run`` lines merge the same way. The runner drives the
+alone, so runs made elsewhere from the ``--dry-run`` lines merge the same way. Each run's
+``trapped`` (it ended in the degenerate early phase: ``stats.trapped`` on its ``log.csv``, see
+docs/training.md) is a column of ``results.csv``, and ``table.md`` counts them per variant. The runner drives the
 trainer and the evaluation through their Python entry points (``--jobs 1``) or as subprocesses.
 """
 from __future__ import annotations
@@ -37,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .stats import trapped, trapped_count
 
 __all__ = ["Variant", "plan", "collect", "main", "DEPTH_KEYS", "ODOMETRY_KEYS"]
 
@@ -228,7 +232,7 @@ def read_run(folder: Path) -> dict | None:
     v = Variant.from_slug(m.group("slug"))
     row: dict = {"variant": v.label, "folder": folder.name, "aug": v.aug, "disabled": "+".join(v.disable),
                  "degree": f"{v.degree[0]}:{v.degree[1]:g}" if v.degree else "", "seed": int(m.group("seed")),
-                 "steps": _trained_steps(folder)}
+                 "steps": _trained_steps(folder), "trapped": trapped(folder / "log.csv")}
     result = json.loads((folder / "result.json").read_text()) if (folder / "result.json").is_file() else {}
     metrics_file = folder / "eval" / "metrics.json"
     metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else None
@@ -243,7 +247,14 @@ def read_run(folder: Path) -> dict | None:
 
 
 FIELDS = ["variant", "folder", "aug", "disabled", "degree", "seed", "steps", *DEPTH_KEYS, *ODOMETRY_KEYS,
-          "status", "seconds", "error"]
+          "trapped", "status", "seconds", "error"]
+
+
+def _flag(value: object) -> bool | None:
+    """A trapped cell as read back: bool, "True"/"False" from a CSV, or empty/None (unknown)."""
+    if isinstance(value, bool) or value is None:
+        return value
+    return {"true": True, "false": False}.get(str(value).strip().lower())
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -255,7 +266,8 @@ def summarise(rows: list[dict]) -> list[dict]:
     for label, rs in groups.items():
         ok = [r for r in rs if r["status"] == "ok"]
         s = {"variant": label, "aug": rs[0]["aug"], "disabled": rs[0]["disabled"], "degree": rs[0]["degree"],
-             "n": len(ok), "runs": len(rs), "steps": sorted({r["steps"] for r in ok if r["steps"] is not None})}
+             "n": len(ok), "runs": len(rs), "steps": sorted({r["steps"] for r in ok if r["steps"] is not None}),
+             "trapped": trapped_count([_flag(r.get("trapped")) for r in ok])}
         for k in (*DEPTH_KEYS, *ODOMETRY_KEYS):
             vals = np.array([r[k] for r in ok], dtype=float)
             vals = vals[np.isfinite(vals)]
@@ -274,7 +286,7 @@ def table_markdown(summary: list[dict], codes: list[str]) -> str:
     for k, higher in TABLE_METRICS:
         vals = [s[k] for s in summary if math.isfinite(s[k])]
         best[k] = (max(vals) if higher else min(vals)) if vals else None
-    head = ["variant", *codes, *(k for k, _ in TABLE_METRICS), "seeds"]
+    head = ["variant", *codes, *(k for k, _ in TABLE_METRICS), "seeds", "trapped"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":--"] + [":-:"] * (len(head) - 1)) + "|"]
     for s in summary:
         on = _codes_on(s, codes)
@@ -285,7 +297,7 @@ def table_markdown(summary: list[dict], codes: list[str]) -> str:
                 continue
             text = f"{s[k]:.4f}" + (f" ± {s[k + '_std']:.4f}" if math.isfinite(s[k + "_std"]) else "")
             cells.append(f"**{text}**" if s[k] == best[k] else text)
-        cells.append(f"{s['n']}/{s['runs']}")
+        cells += [f"{s['n']}/{s['runs']}", s.get("trapped", "-")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

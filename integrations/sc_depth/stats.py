@@ -7,10 +7,14 @@ target depth's range.
 """
 from __future__ import annotations
 
+import csv
+import math
+from pathlib import Path
+
 import torch
 from torch import Tensor
 
-__all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics"]
+__all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics", "trapped", "trapped_count"]
 
 STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
               "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
@@ -40,3 +44,37 @@ def diagnostics(depth: Tensor, poses: list[Tensor]) -> list[Tensor]:
     t_blind = (t[0, :, 2] + t[-1, :, 2]).mean() / 2 if two else nan
     d = depth.detach().float()
     return [t_norm, t_fwd, t_blind, d.min(), d.median(), d.max()]
+
+
+TRAP_WINDOW = 50  # logged steps at the end of a run that decide whether it is trapped
+TRAP_RATIO = 0.1  # |mean t_fwd| below this fraction of mean t_norm: the pose net ignores the frame order
+
+
+def trapped(log_csv: str | Path, window: int = TRAP_WINDOW, ratio: float = TRAP_RATIO) -> bool | None:
+    """Whether a run ended in the degenerate early phase (docs/training.md), read from its log.csv.
+
+    A run is *trapped* when, over its last ``window`` logged steps (skipped steps left out), the
+    mean forward motion it reads from the frame order is below ``ratio`` times the mean predicted
+    translation: ``|mean t_fwd| < ratio * mean t_norm``. None when the log is missing, has no
+    ``t_fwd`` column (runs older than the diagnostics) or no finite row.
+    """
+    path = Path(log_csv)
+    if not path.is_file():
+        return None
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "t_fwd" not in rows[0]:
+        return None
+    pairs = [(float(r["t_fwd"]), float(r["t_norm"])) for r in rows if r.get("t_fwd") not in (None, "")]
+    pairs = [p for p in pairs if math.isfinite(p[0]) and math.isfinite(p[1])][-window:]
+    if not pairs:
+        return None
+    t_fwd = sum(p[0] for p in pairs) / len(pairs)
+    t_norm = sum(p[1] for p in pairs) / len(pairs)
+    return abs(t_fwd) < ratio * t_norm
+
+
+def trapped_count(flags: list[bool | None]) -> str:
+    """"k/n" trapped among the runs whose state is known ("-" when none is)."""
+    known = [f for f in flags if f is not None]
+    return f"{sum(known)}/{len(known)}" if known else "-"

@@ -6,6 +6,8 @@ size reads it resized (the trainer trains at 64x96). Tests must not write into i
 """
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -51,3 +53,13 @@ def make_batch(b: int = 2, size: tuple[int, int] = (64, 96), refs: int = 2, seed
         if sparse:
             out["sparse_depth"] = torch.where(torch.rand(b, 1, h, w, generator=g) < sparse, out["depth"], 0.0)
     return out
+
+
+def load_example(name: str):
+    """Import ``examples/NAME.py`` as the module ``NAME`` (registered in ``sys.modules``, where the
+    dataclasses of the study scripts look their module up)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module

@@ -1,22 +1,13 @@
 """The examples that teach an API must run."""
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import load_example
 
 
 def test_plug_into_sc_depth_runs_and_masks_the_loss(capsys):
-    assert _load("plug_into_sc_depth").main() == 0
+    assert load_example("plug_into_sc_depth").main() == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith(f"step {i + 1}:") for i, line in enumerate(lines))
     values = dict(zip(lines[0].split()[2::2], map(float, lines[0].split()[3::2])))

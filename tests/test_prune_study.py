@@ -1,23 +1,11 @@
 """examples/prune_study.py: the plan of runs, skipping and resuming, the table; one tiny end-to-end run (slow)."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _study():
-    spec = importlib.util.spec_from_file_location("prune_study", ROOT / "examples" / "prune_study.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["prune_study"] = module  # its dataclass looks itself up there
-    spec.loader.exec_module(module)
-    return module
+from conftest import load_example
 
 
 def _args(study, tmp_path, *extra):
@@ -27,7 +15,7 @@ def _args(study, tmp_path, *extra):
 
 
 def test_every_method_starts_from_the_shared_dense_run_and_trains_as_long(tmp_path):
-    study = _study()
+    study = load_example("prune_study")
     jobs = study.commands(_args(study, tmp_path), "all", 0)
     assert [j.name for j in jobs] == ["all-s0/dense", "all-s0/dense-continued", "all-s0/irregular", "all-s0/filter",
                                       "all-s0/pattern"]
@@ -45,7 +33,7 @@ def test_every_method_starts_from_the_shared_dense_run_and_trains_as_long(tmp_pa
 
 
 def test_dense_root_runs_are_reused_not_trained(tmp_path):
-    study = _study()
+    study = load_example("prune_study")
     jobs = study.commands(_args(study, tmp_path, "--dense-root", str(tmp_path / "d")), "none", 1)
     assert jobs[0].train is None and str(tmp_path / "d" / "none-s1" / "last.pt") in jobs[0].eval
     assert all(j.train[j.train.index("--init") + 1] == str(tmp_path / "d" / "none-s1") for j in jobs[1:])
@@ -53,7 +41,7 @@ def test_dense_root_runs_are_reused_not_trained(tmp_path):
 
 
 def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
-    study = _study()
+    study = load_example("prune_study")
     job = study.commands(_args(study, tmp_path), "all", 0)[2]
     assert [s[0] for s in study.job_steps(job)] == ["train", "eval"]
     job.run.mkdir(parents=True)
@@ -73,7 +61,7 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
 
 
 def test_table_has_mean_and_spread_over_seeds(tmp_path):
-    study = _study()
+    study = load_example("prune_study")
     a = _args(study, tmp_path)
     rows = [{"aug": "all", "seed": s, "method": m, "abs_rel": 0.1 + 0.1 * s, "rmse": 5.0, "a1": 0.8, "t_rel": 10.0 + s,
              "r_rel": math.nan, "sparsity": 0.556 if m != "dense" else 0.0, "trapped": s == 0}
@@ -87,7 +75,7 @@ def test_table_has_mean_and_spread_over_seeds(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_study_runs_end_to_end(tiny_world, tmp_path):
-    study = _study()
+    study = load_example("prune_study")
     out = tmp_path / "s"
     assert study.main(["--data", str(tiny_world), "--out", str(out), "--seeds", "0", "--augs", "all",
                        "--methods", "dense-continued,pattern", "--size", "64x224", "--batch-size", "1",

@@ -1,25 +1,14 @@
 """examples/vo_baselines.py: the same settings for every method, SC-Depth runs read from --scdepth-root, resume."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
+from conftest import load_example
 
 from integrations.sc_depth.metrics import write_kitti_poses
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _example():
-    spec = importlib.util.spec_from_file_location("vo_baselines", ROOT / "examples" / "vo_baselines.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["vo_baselines"] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 def _fake_scdepth_runs(root: Path, world: Path, seeds) -> None:
@@ -37,7 +26,7 @@ def _fake_scdepth_runs(root: Path, world: Path, seeds) -> None:
 
 
 def test_every_learned_method_gets_the_same_frames_steps_batch_and_seeds(tmp_path):
-    ex = _example()
+    ex = load_example("vo_baselines")
     a = ex.build_parser().parse_args(["--out", str(tmp_path), "--seeds", "0,1,2", "--steps", "7", "--max-frames", "20"])
     a.data = tmp_path / "world"
     jobs = ex.make_jobs(a)
@@ -55,7 +44,7 @@ def test_every_learned_method_gets_the_same_frames_steps_batch_and_seeds(tmp_pat
 
 
 def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_path, capsys):
-    ex = _example()
+    ex = load_example("vo_baselines")
     world = tmp_path / "world"
     shutil.copytree(tiny_world, world)
     root = tmp_path / "scdepth"

@@ -5,21 +5,25 @@ predict a relative pose at every step with the LSTM starting from zero, and mini
 ``MSE(positions) + kappa MSE(angles)`` (:func:`deepvo_loss`), with Adagrad at 0.001 (``--optimizer adam``
 allowed). Every ``--val-every`` steps the same loss on the val sequences (consecutive clips of
 ``--max-length`` frames); ``best.pt`` keeps the best, and ``--patience`` validations without a better one
-stop the run (the paper's early stop). Run files are the SC-Depth trainer's (:mod:`integrations.sc_depth.runfiles`):
+stop the run (the paper's early stop). The loop is the one SC-Depth's trainer runs
+(:class:`integrations.loop.TrainLoop`), and so are the run files (:mod:`integrations.sc_depth.runfiles`):
 config.json, log.csv, val.csv, an atomic last.pt with every RNG state, so ``--resume`` equals an
 uninterrupted run.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import sys
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
-from ..sc_depth.runfiles import CsvLog, atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
+from ..loop import TrainLoop
+from ..sc_depth.runfiles import atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
 from .data import Clips, PhotometricAug, training_clips, validation_clips
 from .model import DeepVO, load_weights
 from .options import DeepVOOptions, resumable_options
@@ -72,7 +76,7 @@ def make_optimizer(opts: DeepVOOptions, params) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=opts.lr)
 
 
-class DeepVOTrainer:
+class DeepVOTrainer(TrainLoop):
     """Network, optimiser, clips and RNG states of one run; ``fit()`` trains to ``opts.steps`` or the early stop.
 
     Args:
@@ -81,6 +85,8 @@ class DeepVOTrainer:
     """
 
     RESUMABLE = resumable_options()
+    LOG_FIELDS, VAL_FIELDS, NAME = LOG_FIELDS, VAL_FIELDS, "deepvo"  # the loop's files and bar (integrations/loop.py)
+    BAR_TERMS, BAR_FORMAT = ("loss", "t_mse", "r_mse"), ".4g"
 
     def __init__(self, opts: DeepVOOptions, clips: Clips | None = None, val: Clips | None = None) -> None:
         self.opts, self.out = opts, Path(opts.out)
@@ -163,54 +169,18 @@ class DeepVOTrainer:
         self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
         self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
 
-    # ------------------------------------------------------------------ the loop
+    # ------------------------------------------------------------------ the loop (integrations/loop.py)
 
-    def _validate_and_stop(self, val_log: CsvLog) -> None:
-        """Validate, keep best.pt, count validations without improvement (the early stop)."""
-        metrics = self.validate()
-        if metrics is None:
-            return
-        better = metrics["loss"] < self.best
-        if better:
-            self.best, self.since_best = metrics["loss"], 0
-            self.save("best.pt", weights_only=True)
-        else:
-            self.since_best += 1
-        val_log.write({"step": self.step, **metrics, "best": int(better)})
+    def train_steps(self) -> Iterator[dict[str, float]]:
+        return (self.train_step() for _ in itertools.count())
+
+    def on_validation(self, better: bool) -> None:
+        """The early stop: ``--patience`` validations in a row without a better loss stop the run."""
+        self.since_best = 0 if better else self.since_best + 1
         if self.opts.patience and self.since_best >= self.opts.patience:
             self.stopped = True
             print(f"early stop at step {self.step}: {self.since_best} validations without a better val loss "
                   f"(best {self.best:.5f})", file=sys.stderr)
-
-    def fit(self) -> Path:
-        o = self.opts
-        log, val_log = CsvLog(self.out / "log.csv", True, LOG_FIELDS), CsvLog(self.out / "val.csv", True, VAL_FIELDS)
-        if o.resume and (self.out / "last.pt").exists():
-            self.load(self.out / "last.pt")
-            log.truncate_after(self.step)
-            val_log.truncate_after(self.step)
-        else:
-            log.start()
-            val_log.start()
-        bar = None
-        if o.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=o.steps, initial=self.step, desc=f"deepvo {o.aug}", unit="step", dynamic_ncols=True)
-        while self.step < o.steps and not self.stopped:
-            terms = self.train_step()
-            self.step += 1
-            log.write({"step": self.step, **terms})
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix({k: f"{terms[k]:.4g}" for k in ("loss", "t_mse", "r_mse")})
-            if o.val_every and self.step % o.val_every == 0:
-                self._validate_and_stop(val_log)
-            if self.step % o.checkpoint_every == 0 or self.step == o.steps or self.stopped:
-                self.save("last.pt")
-        if bar is not None:
-            bar.close()
-        return self.out
 
 
 def train(opts: DeepVOOptions) -> Path:

@@ -3,7 +3,8 @@
 One step reads like the paper: build the views of the snippet (:mod:`.modes`), predict the depth of
 every frame, undo the augmentation on it (augundo), predict the poses in both directions, and
 minimise Eq. 3.8 ``L = a L_P^M + b L_S + c L_GC`` (photo 1, smooth 0.1, geometry 0.5) with Adam 1e-4.
-Run files: :mod:`.runfiles`; processes: :mod:`.distributed`; the command line: :mod:`.cli`.
+The loop around the step (logs, resume, validation, checkpoints) is :class:`integrations.loop.TrainLoop`;
+run files: :mod:`.runfiles`; processes: :mod:`.distributed`; command line: :mod:`.cli`.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, DistributedSampler
 
+from ..loop import TrainLoop
 from ..world.layout import TripletDataset, validation_frames
 from .degrees import build_pipeline
 from .distributed import DataParallel, device_for
@@ -26,7 +28,7 @@ from .model.networks import DispResNet, PoseResNet
 from .modes import Snippet, Views, make_views
 from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
 from .pruning import build_pruner
-from .runfiles import Checkpoints, CsvLog, load_init_weights
+from .runfiles import Checkpoints, load_init_weights
 from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
 
 
@@ -45,10 +47,12 @@ class Predictions:
     poses_inv: list[Tensor]
 
 
-class Trainer:
+class Trainer(TrainLoop):
     """Networks, optimiser, data and RNG state of one run; ``fit()`` trains to ``opts.steps``."""
 
     RESUMABLE = resumable_options()  # options that may change on --resume
+    LOG_FIELDS, VAL_FIELDS, BEST = LOG_FIELDS, VAL_FIELDS, "abs_rel"  # the loop's files (integrations/loop.py)
+    BAR_TERMS, VAL_TERMS = ("loss", "photo", "smooth", "geometry"), ("abs_rel", "a1")
 
     def __init__(self, opts: TrainOptions, train_set: torch.utils.data.Dataset | None = None) -> None:
         """``train_set`` replaces the data read from ``opts.data`` (benchmarks, tests)."""
@@ -171,7 +175,7 @@ class Trainer:
         defaults = {**asdict(TrainOptions()), **LEGACY_DEFAULTS}  # for options newer than the run
         self.step, self.best = self.checkpoints.load(path, defaults, self.RESUMABLE)
 
-    # ------------------------------------------------------------------ the loop
+    # ------------------------------------------------------------------ the loop (integrations/loop.py)
 
     def batches(self):
         """The remaining batches, epoch by epoch, from the current step (exact on resume)."""
@@ -183,49 +187,26 @@ class Trainer:
             chunks = [order[i * b:(i + 1) * b] for i in range(self.steps_per_epoch)][skip:]
             yield from DataLoader(self.train_set, batch_sampler=chunks, num_workers=self.opts.workers)
 
+    def train_steps(self):
+        return map(self.train_step, self.batches())
+
+    def on_fresh_start(self) -> None:
+        self.pruner.advance(self.step)  # a run whose dense phase is empty starts in ADMM
+
+    def after_step(self) -> None:
+        self.pruner.after_step(self.step)  # masks re-applied; Z/U updates; hard pruning at the phase boundary
+
+    def log_row(self, terms: dict[str, float]) -> dict:
+        return {**terms, "lr": self.optimizer.param_groups[0]["lr"], **self.pruner.log_row()}
+
+    def improves(self, metrics: dict[str, float]) -> bool:
+        return self.pruner.final_phase and super().improves(metrics)  # a pruning run's best.pt is pruned
+
     def fit(self) -> Path:
-        opts, writer = self.opts, self.rank == 0
-        log, val_log = CsvLog(self.out / "log.csv", writer, LOG_FIELDS), CsvLog(self.out / "val.csv", writer, VAL_FIELDS)
-        if opts.resume and (self.out / "last.pt").exists():
-            self.load(self.out / "last.pt")
-            log.truncate_after(self.step)
-            val_log.truncate_after(self.step)
-        else:
-            log.start()
-            val_log.start()
-            self.pruner.advance(self.step)  # a run whose dense phase is empty starts in ADMM
-        bar = _progress(opts, self.rank, self.step)
-        batches = self.batches()
-        while self.step < opts.steps:
-            terms = self.train_step(next(batches))
-            self.step += 1
-            self.pruner.after_step(self.step)  # masks re-applied; Z/U updates; hard pruning at the phase boundary
-            log.write({"step": self.step, **terms, "lr": self.optimizer.param_groups[0]["lr"], **self.pruner.log_row()})
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix({k: f"{terms[k]:.4f}" for k in ("loss", "photo", "smooth", "geometry")})
-            metrics = self.validate() if opts.val_every and self.step % opts.val_every == 0 and writer else None
-            if metrics is not None:
-                val_log.write({"step": self.step, **metrics})
-                if bar is not None:
-                    bar.write(f"step {self.step}: val abs_rel {metrics['abs_rel']:.4f} a1 {metrics['a1']:.4f}")
-                if self.pruner.final_phase and metrics["abs_rel"] < self.best:  # a pruning run's best.pt is pruned
-                    self.best = metrics["abs_rel"]
-                    self.save("best.pt", weights_only=True)
-            if self.step % opts.checkpoint_every == 0 or self.step == opts.steps:
-                self.save("last.pt")
-        if bar is not None:
-            bar.close()
+        """Train to ``opts.steps`` (:meth:`integrations.loop.TrainLoop.fit`); every replica must end equal."""
+        out = super().fit()
         self.dp.check_replicas(self.nets, self.device)
-        return self.out
-
-
-def _progress(opts: TrainOptions, rank: int, start: int):
-    if rank != 0 or not opts.progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=opts.steps, initial=start, desc=f"train {opts.aug}", unit="step", dynamic_ncols=True)
+        return out
 
 
 def train(opts: TrainOptions) -> Path:

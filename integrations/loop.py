@@ -1,0 +1,117 @@
+"""The loop of a training run, shared by SC-Depth's and DeepVO's trainers: one ``fit()``, a few hooks.
+
+:meth:`TrainLoop.fit` does what every run does around its step: open ``log.csv`` and ``val.csv``
+(:class:`~integrations.sc_depth.runfiles.CsvLog`), continue from ``last.pt`` on ``--resume`` (the logs
+cut after its step, so each step is logged once) or start afresh, show the progress bar, step until
+``--steps`` (or an early stop), write a log row per step, validate every ``--val-every`` steps (best.pt
+when the validation is better), and write ``last.pt`` every ``--checkpoint-every`` steps and at the end.
+
+A trainer subclasses it, sets ``opts``, ``out``, ``step`` and ``best``, and writes :meth:`train_steps`,
+``validate``, ``save`` and ``load``; the other hooks default to nothing. Under torchrun only rank 0
+(:attr:`~TrainLoop.rank`) writes the logs, validates and shows the bar; every rank calls ``save``.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from .sc_depth.runfiles import CsvLog
+
+__all__ = ["TrainLoop"]
+
+
+class TrainLoop:
+    """``fit()``: train from ``self.step`` (0, or last.pt's on ``--resume``) to ``opts.steps``.
+
+    ``opts`` needs ``resume``, ``progress``, ``steps``, ``val_every``, ``checkpoint_every`` and ``aug``.
+    """
+
+    LOG_FIELDS: list[str]  # log.csv's columns, "step" first
+    VAL_FIELDS: list[str]  # val.csv's columns, "step" first; the row's other keys are dropped
+    BEST = "loss"  # the val metric best.pt minimises
+    NAME = "train"  # the progress bar's description, before --aug
+    BAR_TERMS: tuple[str, ...] = ("loss",)  # the step's terms the bar shows, and their format
+    BAR_FORMAT = ".4f"
+    VAL_TERMS: tuple[str, ...] = ()  # the val metrics of the bar's line after a validation; () writes none
+    rank = 0  # this process under torchrun
+    stopped = False  # set by on_validation to stop before --steps (and write last.pt)
+
+    # ------------------------------------------------------------------ what a trainer writes
+
+    def train_steps(self) -> Iterator[dict[str, float]]:
+        """One optimiser step per ``next()``, from ``self.step`` on: that step's terms (log.csv's columns)."""
+        raise NotImplementedError
+
+    def on_fresh_start(self) -> None:
+        """A run that does not resume begins (SC-Depth: the pruning schedule's first phase)."""
+
+    def after_step(self) -> None:
+        """``self.step`` has just been counted (SC-Depth: the pruning masks, ADMM updates, phase boundaries)."""
+
+    def log_row(self, terms: dict[str, float]) -> dict:
+        """The step's log.csv row, without ``step`` (which the loop adds)."""
+        return terms
+
+    def improves(self, metrics: dict[str, float]) -> bool:
+        """Whether a validation beats ``self.best`` (then ``best`` takes its ``BEST`` and best.pt is written)."""
+        return metrics[self.BEST] < self.best
+
+    def on_validation(self, better: bool) -> None:
+        """After each validation, before best.pt is written (DeepVO: the early stop's count)."""
+
+    # ------------------------------------------------------------------ the loop
+
+    def fit(self) -> Path:
+        """Train to ``opts.steps`` (or until ``stopped``); returns the run folder."""
+        opts, writer = self.opts, self.rank == 0
+        log, val_log = (CsvLog(self.out / name, writer, fields)
+                        for name, fields in (("log.csv", self.LOG_FIELDS), ("val.csv", self.VAL_FIELDS)))
+        if opts.resume and (self.out / "last.pt").exists():
+            self.load(self.out / "last.pt")
+            log.truncate_after(self.step)
+            val_log.truncate_after(self.step)
+        else:
+            log.start()
+            val_log.start()
+            self.on_fresh_start()
+        bar = self._progress_bar() if writer else None
+        steps = self.train_steps()
+        while self.step < opts.steps and not self.stopped:
+            terms = next(steps)
+            self.step += 1
+            self.after_step()
+            log.write({"step": self.step, **self.log_row(terms)})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix({k: format(terms[k], self.BAR_FORMAT) for k in self.BAR_TERMS})
+            if opts.val_every and self.step % opts.val_every == 0 and writer:
+                self._validation(val_log, bar)
+            if self.step % opts.checkpoint_every == 0 or self.step == opts.steps or self.stopped:
+                self.save("last.pt")
+        if bar is not None:
+            bar.close()
+        return self.out
+
+    def _validation(self, val_log: CsvLog, bar) -> None:
+        """Validate; a better result is the new ``best`` and best.pt; one val.csv row (``best``: 1 if better)."""
+        metrics = self.validate()
+        if metrics is None:  # no validation data
+            return
+        better = self.improves(metrics)
+        self.on_validation(better)
+        if better:
+            self.best = metrics[self.BEST]
+            self.save("best.pt", weights_only=True)
+        val_log.write({"step": self.step, **metrics, "best": int(better)})
+        if bar is not None and self.VAL_TERMS:
+            bar.write(f"step {self.step}: val " + " ".join(f"{k} {format(metrics[k], self.BAR_FORMAT)}"
+                                                           for k in self.VAL_TERMS))
+
+    def _progress_bar(self):
+        """A tqdm bar over ``opts.steps`` starting at ``self.step``, or None without ``opts.progress``."""
+        if not self.opts.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=self.opts.steps, initial=self.step, desc=f"{self.NAME} {self.opts.aug}", unit="step",
+                    dynamic_ncols=True)

@@ -4,7 +4,7 @@ One step reads like the paper: build the views of the snippet (:mod:`.modes`), p
 every frame, undo the augmentation on it (augundo), predict the poses in both directions, and
 minimise Eq. 3.8 ``L = a L_P^M + b L_S + c L_GC`` (photo 1, smooth 0.1, geometry 0.5) with Adam 1e-4.
 The loop around the step (logs, resume, validation, checkpoints) is :class:`integrations.loop.TrainLoop`;
-run files: :mod:`.runfiles`; processes: :mod:`.distributed`; command line: :mod:`.cli`.
+data: :mod:`.rundata`; run files: :mod:`.runfiles`; processes: :mod:`.distributed`; command line: :mod:`.cli`.
 """
 from __future__ import annotations
 
@@ -16,10 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DataLoader
 
 from ..loop import TrainLoop
-from ..world.layout import TripletDataset, validation_frames
 from .degrees import build_pipeline
 from .distributed import DataParallel, device_for
 from .metrics import depth_metrics
@@ -28,6 +27,7 @@ from .model.networks import DispResNet, PoseResNet
 from .modes import Snippet, Views, make_views
 from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
 from .pruning import build_pruner
+from .rundata import RunData
 from .runfiles import Checkpoints, load_init_weights
 from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
 
@@ -76,16 +76,7 @@ class Trainer(TrainLoop):
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
         self.pipe = build_pipeline(opts.preset, opts.disable, opts.degree) if opts.aug in ("naive", "augundo") else None
         self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + self.rank)
-        self.train_set = train_set if train_set is not None else TripletDataset(
-            opts.data, "train", size=opts.size, sequences=opts.train_sequences, max_frames=opts.max_frames)
-        self.sampler = DistributedSampler(self.train_set, num_replicas=self.world_size, rank=self.rank,
-                                          shuffle=True, seed=opts.seed, drop_last=True)
-        self.steps_per_epoch = len(self.sampler) // opts.batch_size
-        if self.steps_per_epoch == 0:
-            raise ValueError(f"--data {opts.data}: {len(self.train_set)} training triplets are fewer than "
-                             f"--batch-size {opts.batch_size} x {self.world_size} process(es)")
-        self.val_set = validation_frames(opts.data, opts.size, opts.val_frames) \
-            if train_set is None and opts.val_every else None
+        self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
         self.step, self.best, self.bad_in_a_row = 0, math.inf, 0
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
                                        self.optimizer, self.aug_generator, asdict(opts),
@@ -154,11 +145,11 @@ class Trainer(TrainLoop):
     @torch.inference_mode()
     def validate(self) -> dict[str, float] | None:
         """Median-scaled depth metrics on the validation frames (at most ``--val-frames``)."""
-        if self.val_set is None:
+        if self.data.val_set is None:
             return None
         self.depth_net.eval()
         gts, preds = [], []
-        for item in DataLoader(self.val_set, batch_size=8, num_workers=0):
+        for item in DataLoader(self.data.val_set, batch_size=8, num_workers=0):
             preds.append((1.0 / self.depth_net(item["image"].to(self.device))[0])[:, 0].cpu().numpy())
             gts.append(item["depth"][:, 0].numpy())
         self.depth_net.train()
@@ -179,13 +170,8 @@ class Trainer(TrainLoop):
 
     def batches(self):
         """The remaining batches, epoch by epoch, from the current step (exact on resume)."""
-        b = self.opts.batch_size
         while True:
-            epoch, skip = divmod(self.step, self.steps_per_epoch)
-            self.sampler.set_epoch(epoch)
-            order = list(self.sampler)
-            chunks = [order[i * b:(i + 1) * b] for i in range(self.steps_per_epoch)][skip:]
-            yield from DataLoader(self.train_set, batch_sampler=chunks, num_workers=self.opts.workers)
+            yield from self.data.epoch_from(self.step)
 
     def train_steps(self):
         return map(self.train_step, self.batches())

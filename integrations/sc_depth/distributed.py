@@ -7,17 +7,21 @@
 Why not ``DistributedDataParallel``: its autograd hooks expect one forward pass per backward, and
 an SC-Depth step runs seven (three depth, four pose, as released) with decoder heads that get no
 gradient. So gradients are averaged explicitly, with one flattened all-reduce after backward.
+
+:class:`SkipNonFinite` skips a step whose loss is not finite on some rank, on every rank (a rank that
+stepped alone would wait forever in the gradient all-reduce).
 """
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable
 
 import torch
 import torch.distributed as dist
 from torch import nn
 
-__all__ = ["DataParallel", "device_for"]
+__all__ = ["DataParallel", "SkipNonFinite", "device_for"]
 
 
 class DataParallel:
@@ -98,6 +102,42 @@ class DataParallel:
         """Leave the process group, if there is one."""
         if dist.is_initialized():
             dist.destroy_process_group()
+
+
+class SkipNonFinite:
+    """Skip the steps whose loss is not finite: weights and BatchNorm statistics stay; too many in a row stop.
+
+    ``keep(nets)`` before the forward passes (in train mode they move the BatchNorm statistics);
+    ``finite(loss, step)`` before backward: False (on every rank alike) puts the buffers back and warns.
+
+    Args:
+        dp: the run's :class:`DataParallel` (all ranks decide together).
+        max_in_a_row: this many non-finite losses in a row raise FloatingPointError (``--max-bad-steps``).
+    """
+
+    def __init__(self, dp: DataParallel, max_in_a_row: int) -> None:
+        self.dp, self.max_in_a_row, self.in_a_row = dp, max_in_a_row, 0
+        self.nets: list[nn.Module] = []
+        self.buffers: list[torch.Tensor] = []
+
+    def keep(self, nets: Iterable[nn.Module]) -> None:
+        """Copy the networks' buffers, to put back if the step is skipped."""
+        self.nets = list(nets)
+        self.buffers = [b.detach().clone() for net in self.nets for b in net.buffers()]
+
+    def finite(self, loss: torch.Tensor, step: int) -> bool:
+        """True when ``loss`` is finite on every rank; else the step is skipped (the buffers put back)."""
+        if self.dp.all_finite(loss):
+            self.in_a_row = 0
+            return True
+        for b, saved in zip((b for net in self.nets for b in net.buffers()), self.buffers):
+            b.copy_(saved)
+        self.in_a_row += 1
+        warnings.warn(f"step {step}: non-finite loss ({loss.item()}), step skipped", RuntimeWarning)
+        if self.in_a_row >= self.max_in_a_row:
+            raise FloatingPointError(f"{self.in_a_row} non-finite losses in a row (last at step "
+                                     f"{step}); lower --lr or check the data")
+        return False
 
 
 def device_for(name: str, rank: int) -> torch.device:

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-__all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics", "trapped", "trapped_count"]
+__all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics", "step_stats", "trapped", "trapped_count"]
 
 STEP_STATS = ("loss", "photo", "smooth", "geometry", "valid_frac", "photo_frac", "auto_frac",
               "t_norm", "t_fwd", "t_blind", "depth_min", "depth_med", "depth_max")
@@ -44,6 +44,21 @@ def diagnostics(depth: Tensor, poses: list[Tensor]) -> list[Tensor]:
     t_blind = (t[0, :, 2] + t[-1, :, 2]).mean() / 2 if two else nan
     d = depth.detach().float()
     return [t_norm, t_fwd, t_blind, d.min(), d.median(), d.max()]
+
+
+@torch.no_grad()
+def step_stats(loss: Tensor, terms: dict[str, Tensor], valid: Tensor | None, depth: Tensor,
+               poses: list[Tensor]) -> Tensor:
+    """The STEP_STATS of one step, stacked (one all-reduce averages them over the ranks).
+
+    Args:
+        loss, terms: :func:`~.model.losses.total_loss`'s outputs.
+        valid: the target's (B,1,H,W) undo validity, or None (all valid).
+        depth, poses: as :func:`diagnostics`.
+    """
+    valid_frac = valid.float().mean() if valid is not None else loss.new_tensor(1.0)
+    return torch.stack([loss.detach(), terms["photo"], terms["smooth"], terms["geometry"], valid_frac,
+                        terms["photo_frac"], terms["auto_frac"], *diagnostics(depth, poses)])
 
 
 TRAP_WINDOW = 50  # logged steps at the end of a run that decide whether it is trapped

@@ -9,7 +9,6 @@ data: :mod:`.rundata`; run files: :mod:`.runfiles`; processes: :mod:`.distribute
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from torch.utils.data import DataLoader
 
 from ..loop import TrainLoop
 from .degrees import build_pipeline
-from .distributed import DataParallel, device_for
+from .distributed import DataParallel, SkipNonFinite, device_for
 from .metrics import depth_metrics
 from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
@@ -29,7 +28,7 @@ from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
 from .pruning import build_pruner
 from .rundata import RunData
 from .runfiles import Checkpoints, load_init_weights
-from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, diagnostics
+from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, step_stats
 
 
 @dataclass(frozen=True)
@@ -77,7 +76,8 @@ class Trainer(TrainLoop):
         self.pipe = build_pipeline(opts.preset, opts.disable, opts.degree) if opts.aug in ("naive", "augundo") else None
         self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + self.rank)
         self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
-        self.step, self.best, self.bad_in_a_row = 0, math.inf, 0
+        self.skips = SkipNonFinite(self.dp, opts.max_bad_steps)  # a non-finite loss skips the step on every rank
+        self.step, self.best = 0, math.inf
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
                                        self.optimizer, self.aug_generator, asdict(opts),
                                        extras={"pruning": self.pruner} if self.pruner.active else None)
@@ -109,36 +109,23 @@ class Trainer(TrainLoop):
                           min_valid=self.opts.min_valid)
 
     def train_step(self, batch: dict) -> dict[str, float]:
+        """One optimiser step on ``batch``: its STEP_STATS averaged over the ranks, and ``skipped``."""
         for net in self.nets:
             net.train()
-        buffers = [b.detach().clone() for net in self.nets for b in net.buffers()]  # to undo a skipped step
+        self.skips.keep(self.nets)  # a skipped step leaves the BatchNorm statistics as they were
         views = make_views(self.opts.aug, Snippet.from_batch(batch, self.device, self.memory_format), self.pipe,
                            self.aug_generator, augment_refs=self.opts.augment_refs)
         pred = self.predict(views)
         loss, terms = self.compute_losses(views, pred)
         self.optimizer.zero_grad(set_to_none=True)
-        if not self.dp.all_finite(loss):
-            return self._skip(loss, buffers)
-        self.bad_in_a_row = 0
+        if not self.skips.finite(loss, self.step + 1):
+            return {**dict.fromkeys(STEP_STATS, float("nan")), "skipped": 1}
         (loss + self.pruner.penalty()).backward()  # + Eq. 3.11's ADMM term during ADMM (0 otherwise)
         self.dp.average_gradients(self.nets)
         self.optimizer.step()
         self.dp.broadcast(self.nets, with_parameters=False)  # BatchNorm statistics follow rank 0, as DDP's
-        valid = pred.valids[0].float().mean() if pred.valids[0] is not None else loss.new_tensor(1.0)
-        stats = torch.stack([loss.detach(), terms["photo"], terms["smooth"], terms["geometry"], valid,
-                             terms["photo_frac"], terms["auto_frac"], *diagnostics(pred.depths[0][0], pred.poses)])
+        stats = step_stats(loss, terms, pred.valids[0], pred.depths[0][0], pred.poses)
         return dict(zip(STEP_STATS, self.dp.mean(stats).tolist()), skipped=0)
-
-    def _skip(self, loss: Tensor, buffers: list[Tensor]) -> dict[str, float]:
-        """A non-finite loss: weights and BatchNorm statistics stay; too many in a row stop the run."""
-        for b, saved in zip((b for net in self.nets for b in net.buffers()), buffers):
-            b.copy_(saved)
-        self.bad_in_a_row += 1
-        warnings.warn(f"step {self.step + 1}: non-finite loss ({loss.item()}), step skipped", RuntimeWarning)
-        if self.bad_in_a_row >= self.opts.max_bad_steps:
-            raise FloatingPointError(f"{self.bad_in_a_row} non-finite losses in a row (last at step "
-                                     f"{self.step + 1}); lower --lr or check the data")
-        return {**dict.fromkeys(STEP_STATS, float("nan")), "skipped": 1}
 
     # ------------------------------------------------------------------ validation
 

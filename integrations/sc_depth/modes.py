@@ -2,7 +2,8 @@
 
 A :class:`Snippet` is a target frame t with its references (t-1, t+1). Each mode builds, from
 the original snippet, the depth network's inputs, the pose network's inputs, the frames and
-intrinsics the loss uses, and (augundo only) how to bring predicted depths back:
+intrinsics the loss uses, and (augundo only) how to bring predicted depths back; the networks'
+outputs, back in the loss frame, are :class:`Predictions`:
 
 ========  ====================  ==================  =====================================
 mode      depth-net input       pose-net input      loss frames / K
@@ -78,6 +79,21 @@ class Views:
             valid = v.chunk(n) if s == 0 else valid
         undone = [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)]
         return undone + rest, list(valid) + [None] * len(rest)
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """The networks' outputs of one step, in the loss frame.
+
+    depths: per frame (target first, then refs), the depth scales (B,1,H,W), finest first, undone
+    in augundo mode; valids: per frame, the (B,1,H,W) bool undo validity or None (all valid);
+    poses / poses_inv: per ref, (B,6) target -> ref and ref -> target.
+    """
+
+    depths: list[list[torch.Tensor]]
+    valids: list[torch.Tensor | None]
+    poses: list[torch.Tensor]
+    poses_inv: list[torch.Tensor]
 
 
 def _mirror_world(k: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,7 @@ data: :mod:`.rundata`; run files: :mod:`.runfiles`; processes: :mod:`.distribute
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -23,27 +23,12 @@ from .distributed import DataParallel, SkipNonFinite, device_for
 from .metrics import depth_metrics
 from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
-from .modes import Snippet, Views, make_views
+from .modes import Predictions, Snippet, Views, make_views
 from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
 from .pruning import build_pruner
 from .rundata import RunData
 from .runfiles import Checkpoints, load_init_weights
 from .stats import LOG_FIELDS, STEP_STATS, VAL_FIELDS, step_stats
-
-
-@dataclass(frozen=True)
-class Predictions:
-    """The networks' outputs of one step, in the loss frame.
-
-    depths: per frame (target first, then refs), the depth scales (B,1,H,W), finest first, undone
-    in augundo mode; valids: per frame, the (B,1,H,W) bool undo validity or None (all valid);
-    poses / poses_inv: per ref, (B,6) target -> ref and ref -> target.
-    """
-
-    depths: list[list[Tensor]]
-    valids: list[Tensor | None]
-    poses: list[Tensor]
-    poses_inv: list[Tensor]
 
 
 class Trainer(TrainLoop):

@@ -6,12 +6,13 @@ cut after its step, so each step is logged once) or start afresh, show the progr
 ``--steps`` (or an early stop), write a log row per step, validate every ``--val-every`` steps (best.pt
 when the validation is better), and write ``last.pt`` every ``--checkpoint-every`` steps and at the end.
 
-A trainer subclasses it, sets ``opts``, ``out``, ``step`` and ``best``, and writes :meth:`train_steps`,
+A trainer subclasses it, sets ``opts`` and ``out``, and writes :meth:`~TrainLoop.train_steps`,
 ``validate``, ``save`` and ``load``; the other hooks default to nothing. Under torchrun only rank 0
 (:attr:`~TrainLoop.rank`) writes the logs, validates and shows the bar; every rank calls ``save``.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -33,6 +34,8 @@ class TrainLoop:
     BAR_TERMS: tuple[str, ...] = ("loss",)  # the step's terms the bar shows, and their format
     BAR_FORMAT = ".4f"
     VAL_TERMS: tuple[str, ...] = ()  # the val metrics of the bar's line after a validation; () writes none
+    step = 0  # optimiser steps done (last.pt's on --resume)
+    best = math.inf  # the best val BEST so far
     rank = 0  # this process under torchrun
     stopped = False  # set by on_validation to stop before --steps (and write last.pt)
 
@@ -45,12 +48,9 @@ class TrainLoop:
     def on_fresh_start(self) -> None:
         """A run that does not resume begins (SC-Depth: the pruning schedule's first phase)."""
 
-    def after_step(self) -> None:
-        """``self.step`` has just been counted (SC-Depth: the pruning masks, ADMM updates, phase boundaries)."""
-
-    def log_row(self, terms: dict[str, float]) -> dict:
-        """The step's log.csv row, without ``step`` (which the loop adds)."""
-        return terms
+    def after_step(self) -> dict:
+        """``self.step`` has just been counted; more columns for its log.csv row (SC-Depth: lr, pruning)."""
+        return {}
 
     def improves(self, metrics: dict[str, float]) -> bool:
         """Whether a validation beats ``self.best`` (then ``best`` takes its ``BEST`` and best.pt is written)."""
@@ -79,8 +79,8 @@ class TrainLoop:
         while self.step < opts.steps and not self.stopped:
             terms = next(steps)
             self.step += 1
-            self.after_step()
-            log.write({"step": self.step, **self.log_row(terms)})
+            more = self.after_step()
+            log.write({"step": self.step, **terms, **more})
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix({k: format(terms[k], self.BAR_FORMAT) for k in self.BAR_TERMS})

@@ -8,7 +8,6 @@ data: :mod:`.rundata`; run files: :mod:`.runfiles`; processes: :mod:`.distribute
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 
 from ..loop import TrainLoop
+from .cli import prepare_run
 from .degrees import build_pipeline
 from .distributed import DataParallel, SkipNonFinite, device_for
 from .metrics import depth_metrics
@@ -45,12 +45,10 @@ class Trainer(TrainLoop):
         self.rank, self.world_size = self.dp.rank, self.dp.world_size
         self.device = device_for(opts.device, self.rank)
         torch.manual_seed(opts.seed)  # network initialisation (identical on every rank)
-        self.depth_net = DispResNet(opts.num_layers, opts.pretrained).to(self.device)
-        self.pose_net = PoseResNet(18, opts.pose_weights).to(self.device)  # ResNet18, as released
-        self.nets = (self.depth_net, self.pose_net)
         self.memory_format = torch.channels_last if opts.channels_last else torch.contiguous_format
-        for net in self.nets:
-            net.to(memory_format=self.memory_format)
+        self.depth_net = DispResNet(opts.num_layers, opts.pretrained).to(self.device, memory_format=self.memory_format)
+        self.pose_net = PoseResNet(18, opts.pose_weights).to(self.device, memory_format=self.memory_format)  # ResNet18, as released
+        self.nets = (self.depth_net, self.pose_net)
         if opts.init is not None:  # one dense run serves every pruning method (--init)
             load_init_weights(opts.init, {"depth_net": self.depth_net, "pose_net": self.pose_net}, opts.num_layers)
         self.optimizer = torch.optim.Adam([p for n in self.nets for p in n.parameters()], lr=opts.lr, betas=(0.9, 0.999))
@@ -62,7 +60,6 @@ class Trainer(TrainLoop):
         self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + self.rank)
         self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
         self.skips = SkipNonFinite(self.dp, opts.max_bad_steps)  # a non-finite loss skips the step on every rank
-        self.step, self.best = 0, math.inf
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
                                        self.optimizer, self.aug_generator, asdict(opts),
                                        extras={"pruning": self.pruner} if self.pruner.active else None)
@@ -112,7 +109,7 @@ class Trainer(TrainLoop):
         stats = step_stats(loss, terms, pred.valids[0], pred.depths[0][0], pred.poses)
         return dict(zip(STEP_STATS, self.dp.mean(stats).tolist()), skipped=0)
 
-    # ------------------------------------------------------------------ validation
+    # ------------------------------------------------------------------ the loop: validation, checkpoints, hooks (integrations/loop.py)
 
     @torch.inference_mode()
     def validate(self) -> dict[str, float] | None:
@@ -127,8 +124,6 @@ class Trainer(TrainLoop):
         self.depth_net.train()
         return depth_metrics(np.concatenate(gts), np.concatenate(preds), max_depth=80.0)
 
-    # ------------------------------------------------------------------ checkpoints
-
     def save(self, name: str, weights_only: bool = False) -> None:
         """Write RUN/name atomically (:class:`.runfiles.Checkpoints`); every rank calls it."""
         self.checkpoints.save(name, self.step, self.best, weights_only)
@@ -137,8 +132,6 @@ class Trainer(TrainLoop):
         """Continue from a last.pt: weights, optimiser, step, every RNG state (this rank's)."""
         defaults = {**asdict(TrainOptions()), **LEGACY_DEFAULTS}  # for options newer than the run
         self.step, self.best = self.checkpoints.load(path, defaults, self.RESUMABLE)
-
-    # ------------------------------------------------------------------ the loop (integrations/loop.py)
 
     def batches(self):
         """The remaining batches, epoch by epoch, from the current step (exact on resume)."""
@@ -151,11 +144,9 @@ class Trainer(TrainLoop):
     def on_fresh_start(self) -> None:
         self.pruner.advance(self.step)  # a run whose dense phase is empty starts in ADMM
 
-    def after_step(self) -> None:
+    def after_step(self) -> dict:
         self.pruner.after_step(self.step)  # masks re-applied; Z/U updates; hard pruning at the phase boundary
-
-    def log_row(self, terms: dict[str, float]) -> dict:
-        return {**terms, "lr": self.optimizer.param_groups[0]["lr"], **self.pruner.log_row()}
+        return {"lr": self.optimizer.param_groups[0]["lr"], **self.pruner.log_row()}
 
     def improves(self, metrics: dict[str, float]) -> bool:
         return self.pruner.final_phase and super().improves(metrics)  # a pruning run's best.pt is pruned
@@ -169,7 +160,5 @@ class Trainer(TrainLoop):
 
 def train(opts: TrainOptions) -> Path:
     """Train one run (the Python entry point of the ``train`` command): check the data, write config, fit."""
-    from .cli import prepare_run
-
     prepare_run(opts)
     return Trainer(opts).fit()

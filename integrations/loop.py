@@ -7,7 +7,7 @@ cut after its step, so each step is logged once) or start afresh, show the progr
 when the validation is better), and write ``last.pt`` every ``--checkpoint-every`` steps and at the end.
 
 A trainer subclasses it, sets ``opts`` and ``out``, and writes :meth:`~TrainLoop.train_steps`,
-``validate``, ``save`` and ``load``; the other hooks default to nothing. Under torchrun only rank 0
+``validate``, ``save`` and ``load``; the other hooks do nothing unless overridden. Under torchrun only rank 0
 (:attr:`~TrainLoop.rank`) writes the logs, validates and shows the bar; every rank calls ``save``.
 """
 from __future__ import annotations
@@ -43,6 +43,18 @@ class TrainLoop:
 
     def train_steps(self) -> Iterator[dict[str, float]]:
         """One optimiser step per ``next()``, from ``self.step`` on: that step's terms (log.csv's columns)."""
+        raise NotImplementedError
+
+    def validate(self) -> dict[str, float] | None:
+        """The validation metrics (val.csv's columns, ``BEST`` among them), or None without validation data."""
+        raise NotImplementedError
+
+    def save(self, name: str, weights_only: bool = False) -> None:
+        """Write RUN/name: last.pt with everything a resume needs, or (``weights_only``) best.pt."""
+        raise NotImplementedError
+
+    def load(self, path: Path) -> None:
+        """Continue from a last.pt: restore the state ``save`` wrote, ``self.step`` and ``self.best`` too."""
         raise NotImplementedError
 
     def on_fresh_start(self) -> None:

@@ -1,8 +1,9 @@
 """Command-line entry points of the SC-Depth integration: ``train`` (here) and the dispatcher's helpers.
 
 ``python -m integrations.sc_depth train --data DIR --out RUN [...]``: options in :mod:`.options`,
-the step and the loop in :mod:`.trainer`. Every error a user can cause (a missing or damaged file,
-a bad option) ends in one line on stderr naming the file or option, and exit status 1 (2 for flags).
+the step in :mod:`.trainer`, the loop in :mod:`integrations.loop`. Every error a user can cause (a
+missing or damaged file, a bad option) ends in one line on stderr naming the file or option, and
+exit status 1 (2 for flags).
 """
 from __future__ import annotations
 

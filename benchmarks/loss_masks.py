@@ -15,6 +15,7 @@ The undo should cost no more than its own invalid pixels: photo_frac >= valid_fr
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
@@ -33,8 +34,8 @@ def joint_fraction(t: Trainer, batch: dict, generator: torch.Generator) -> float
     """photo_frac under the earlier joint mask, for one batch (views drawn from ``generator``)."""
     views = make_views(t.opts.aug, Snippet.from_batch(batch, t.device), t.pipe, generator,
                        augment_refs=t.opts.augment_refs)
-    depths, valids = t.predict_depths(views)
-    poses, _ = t.predict_poses(views)
+    pred = t.predict(views)
+    depths, valids, poses = pred.depths, pred.valids, pred.poses
     tgt = normalize_image(views.loss.tgt)
     fracs = []
     for k, ref in enumerate(views.loss.refs):
@@ -51,7 +52,7 @@ def joint_fraction(t: Trainer, batch: dict, generator: torch.Generator) -> float
     return float(torch.stack(fracs).mean())
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
     p.add_argument("--size", type=parse_size, default=(64, 224))
@@ -59,7 +60,7 @@ def main() -> None:
     p.add_argument("--batches", type=int, default=8)
     p.add_argument("--preset", default="kitti-mono")
     p.add_argument("--train-sequences", default=None)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     seqs = a.train_sequences.split(",") if a.train_sequences else None
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {mode: Trainer(TrainOptions(data=a.data, out=str(Path(tmp) / mode), aug=mode, size=a.size,
@@ -92,7 +93,8 @@ def main() -> None:
         mean = [sum(c) / len(c) for c in zip(*rows)]
         print("mean   " + "  ".join(f"{v:17.3f}" for v in mean))
         print("min    " + "  ".join(f"{min(c):17.3f}" for c in zip(*rows)))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

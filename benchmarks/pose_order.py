@@ -65,12 +65,12 @@ def probe(run: str, data: str, sequence: str) -> dict:
     return out
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", required=True, help="run folder or .pt file")
     p.add_argument("--data", required=True, help="the run's data folder (with poses.txt and depth)")
     p.add_argument("--sequence", default="seq_00", help="a training sequence (default seq_00)")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     for k, v in probe(a.run, a.data, a.sequence).items():
         print(f"{k:<28} {v:+.3f}" if isinstance(v, float) else f"{k:<28} {v}")
     return 0

@@ -17,6 +17,7 @@ pruned, and costs about as much as the dense encoder). CUDA rows follow when a G
 from __future__ import annotations
 
 import argparse
+import sys
 import copy
 import os
 import platform
@@ -84,13 +85,13 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
               f"{ms['dense (encoder)'] / ms[e]:.2f}x |")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", type=size_arg, default=(128, 416), metavar="HxW")
     p.add_argument("--batch-size", type=int, default=1)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--sparsity", type=float, default=0.556)
-    a = p.parse_args()
+    a = p.parse_args(argv)
     print(f"torch {torch.__version__}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch threads {torch.get_num_threads()} (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
           f"sparsity {a.sparsity}")
@@ -99,7 +100,8 @@ def main() -> None:
     report("cpu", nets, x, a.repeats)
     if torch.cuda.is_available():
         report("cuda", nets, x, a.repeats)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -55,10 +55,10 @@ def make_batch(b: int = 2, size: tuple[int, int] = (64, 96), refs: int = 2, seed
     return out
 
 
-def load_example(name: str):
-    """Import ``examples/NAME.py`` as the module ``NAME`` (registered in ``sys.modules``, where the
-    dataclasses of the study scripts look their module up)."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "examples" / f"{name}.py")
+def load_example(name: str, folder: str = "examples"):
+    """Import ``FOLDER/NAME.py`` (an example or a benchmark script) as the module ``NAME``, registered
+    in ``sys.modules``, where the dataclasses of the study scripts look their module up."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / folder / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)

@@ -1,0 +1,66 @@
+"""Every benchmark script runs, at a tiny size, and prints what its docs say it prints.
+
+The figures themselves are measured by hand on a quiet machine (BENCHMARKS.md); these tests only
+keep the scripts from rotting when the code they time changes (a renamed method once broke
+``loss_masks.py`` unnoticed).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import load_example
+
+from integrations.sc_depth.options import TrainOptions
+from integrations.sc_depth.trainer import train
+
+
+def _run(name: str, argv: list[str], capsys) -> str:
+    threads = torch.get_num_threads()
+    try:
+        assert load_example(name, "benchmarks").main(argv) == 0
+    finally:
+        torch.set_num_threads(threads)  # the scripts set their own thread count
+    return capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def one_step_run(tiny_world: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bench") / "run"
+    train(TrainOptions(data=str(tiny_world), out=str(out), aug="augundo", size=(64, 96), batch_size=2, steps=1,
+                       val_every=0, progress=False, min_valid=100))
+    return out
+
+
+def test_augment_benchmark_prints_the_three_tables(capsys):
+    out = _run("augment", ["--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1"], capsys)
+    assert "kornia/augundo" in out and "neighbour" in out and "separate / default" in out
+
+
+def test_train_step_benchmark_modes(capsys):
+    out = _run("train_step", ["--size", "64x64", "--batch-size", "2", "--repeats", "1", "--threads", "1"], capsys)
+    assert all(f"\n{m} " in out for m in ("none", "standard", "naive", "augundo")) and "of the augundo step" in out
+
+
+@pytest.mark.slow
+def test_train_step_benchmark_variants(capsys):
+    out = _run("train_step", ["--variants", "--size", "64x64", "--batch-size", "2", "--repeats", "1",
+                              "--threads", "1"], capsys)
+    assert "baseline" in out and "val inference_mode" in out
+
+
+def test_prune_speed_benchmark(capsys):
+    out = _run("prune_speed", ["--size", "64x64", "--repeats", "1"], capsys)
+    assert "filter shrunk" in out
+
+
+def test_loss_masks_benchmark(tiny_world, capsys):
+    out = _run("loss_masks", ["--data", str(tiny_world), "--size", "64x64", "--batch-size", "2", "--batches", "1"],
+               capsys)
+    assert out.splitlines()[-2].startswith("mean")
+
+
+def test_pose_order_benchmark(one_step_run, tiny_world, capsys):
+    out = _run("pose_order", ["--run", str(one_step_run), "--data", str(tiny_world)], capsys)
+    assert "cos" in out.lower() or "translation" in out.lower()

@@ -17,11 +17,11 @@ pruned, and costs about as much as the dense encoder). CUDA rows follow when a G
 from __future__ import annotations
 
 import argparse
-import sys
 import copy
 import os
 import platform
 import statistics
+import sys
 import time
 
 import torch

@@ -7,6 +7,7 @@ then, with ``--variants``, what each throughput option changes against today's s
 Variants (augundo mode, same batch, same initial weights, interleaved in a rotating order, medians):
 ``baseline`` (one depth call per frame, contiguous tensors), ``channels_last`` (networks and inputs),
 ``stacked`` (one depth call over the 3B frames, ``--stacked-depth``), ``channels_last+stacked``,
+``Adam foreach (before)`` (the optimiser before the fused Adam became the default),
 ``1 thread`` (``torch.set_num_threads(1)`` for the baseline step), and with ``--compile``,
 ``compiled`` (``torch.compile`` of both networks; compile time excluded). Validation: 32 frames
 through the depth net under ``torch.no_grad`` against ``torch.inference_mode``.
@@ -68,6 +69,10 @@ def variants(args, data, batch) -> None:
     base = dict(aug="augundo", size=args.size, batch_size=args.batch_size, device=args.device, val_every=0,
                 progress=False)
     trainers = {name: Trainer(TrainOptions(**base, **kw), train_set=data) for name, kw in VARIANTS.items()}
+    before = Trainer(TrainOptions(**base), train_set=data)  # the optimiser as it was: Adam's default foreach path
+    before.optimizer = torch.optim.Adam([p for n in before.nets for p in n.parameters()], lr=before.opts.lr,
+                                        betas=(0.9, 0.999), foreach=True)
+    trainers["Adam foreach (before)"] = before
     if args.compile:
         t = Trainer(TrainOptions(**base), train_set=data)
         t.depth_net, t.pose_net = torch.compile(t.depth_net), torch.compile(t.pose_net)

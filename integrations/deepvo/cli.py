@@ -5,9 +5,7 @@ naming the file or option, and exit status 1 (2 for flags), as SC-Depth's ``trai
 """
 from __future__ import annotations
 
-import sys
-
-from ..sc_depth.cli import USER_ERRORS
+from ..sc_depth.cli import user_errors_as_one_line
 from .options import parse_train
 
 __all__ = ["main"]
@@ -17,9 +15,4 @@ def main(argv: list[str]) -> int:
     from .trainer import train
 
     opts = parse_train(argv)
-    try:
-        train(opts)
-    except USER_ERRORS as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    return 0
+    return user_errors_as_one_line(lambda: train(opts))

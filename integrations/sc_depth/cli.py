@@ -9,14 +9,25 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from .options import TrainOptions, parse_train
 
-__all__ = ["prepare_run", "main", "USER_ERRORS"]
+__all__ = ["prepare_run", "main", "USER_ERRORS", "user_errors_as_one_line"]
 
 # What a user's input can raise; anything else is a bug and keeps its traceback.
 USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, ValueError, FloatingPointError)
+
+
+def user_errors_as_one_line(work: Callable[[], object]) -> int:
+    """Run ``work()``: 0, or for a user error one ``error: ...`` line on stderr and status 1."""
+    try:
+        work()
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def prepare_run(opts: TrainOptions) -> None:
@@ -41,10 +52,6 @@ def main(argv: list[str]) -> int:
 
     opts = parse_train(argv)
     try:
-        train(opts)
-    except USER_ERRORS as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+        return user_errors_as_one_line(lambda: train(opts))
     finally:
         DataParallel.close()
-    return 0

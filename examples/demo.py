@@ -1,6 +1,6 @@
 """The main job (`make demo`): SC-Depth on ONE short sequence, standard augmentation vs AugUndo.
 
-    python examples/demo.py [--steps 200] [--size 64x224] [--out runs/demo] [--data data/demo-world]
+    python examples/demo.py [--minutes 11 | --steps N] [--size 64x224] [--out runs/demo] [--data data/demo-world]
 
 1. renders the embedded synthetic driving world (3 sequences: train / val / test, different layouts);
 2. trains SC-Depth v1 twice on the first 60 frames of the training sequence, same seed, same steps:
@@ -8,16 +8,23 @@
 3. evaluates both on the held-out test sequence (depth metrics, visual odometry);
 4. prints a table and writes ``runs/demo/summary.md`` with the pictures next to it.
 
+How many steps: as many as ``--minutes`` of training (both modes together; 11 by default, so that
+the whole demo stays within 15 minutes on 2 CPU cores) allow on this machine. A few timed steps of
+the first mode's trainer measure the step time first; both modes then train the same number of
+steps (a multiple of 10, between 50 and 5000), written in the summary. ``--steps N`` fixes it instead.
 A few hundred CPU steps at 64x224 show the pipeline working end to end and the first trend; they are
-not a converged model (the thesis trains for hours on a GPU). Pass ``--steps`` to go further.
+not a converged model (the thesis trains for hours on a GPU).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import shutil
+import statistics
 import sys
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,16 +32,40 @@ sys.path.insert(0, str(ROOT))
 
 from integrations.sc_depth.evaluate import evaluate  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
-from integrations.sc_depth.trainer import train  # noqa: E402
+from integrations.sc_depth.trainer import Trainer, train  # noqa: E402
 from integrations.world import render_world  # noqa: E402
 
 MODES = ("standard", "augundo")
 VO_LENGTHS = (10, 20, 30, 40, 50)
+STEP_RANGE = (50, 5000)  # the fewest and the most steps --minutes may choose
+MARGIN = 1.1  # validation, checkpoints and noise on top of the timed steps
+
+
+def steps_for_budget(seconds_per_step: float, minutes: float, modes: int = len(MODES)) -> int:
+    """Steps per mode that fit ``minutes`` of training for ``modes`` runs: a multiple of 10 in STEP_RANGE."""
+    steps = int(minutes * 60 / (modes * seconds_per_step * MARGIN) + 1e-6) // 10 * 10  # 1e-6: float rounding
+    return max(STEP_RANGE[0], min(STEP_RANGE[1], steps))
+
+
+def time_a_step(opts: TrainOptions, timed: int = 3) -> float:
+    """Median seconds of ``timed`` training steps (after one warm-up) of a throwaway trainer."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Trainer(replace(opts, out=str(Path(tmp) / "calibration"), val_every=0, progress=False))
+        batches = t.batches()
+        t.train_step(next(batches))
+        seconds = []
+        for _ in range(timed):
+            start = time.perf_counter()
+            t.train_step(next(batches))
+            seconds.append(time.perf_counter() - start)
+    return statistics.median(seconds)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--steps", type=int, default=None, help="steps per mode (default: as --minutes allow)")
+    p.add_argument("--minutes", type=float, default=11.0, help="training time of both modes together, when "
+                   "--steps is not given")
     p.add_argument("--size", type=parse_size, default=(64, 224))
     p.add_argument("--frames", type=int, default=80, help="frames per rendered sequence")
     p.add_argument("--max-frames", type=int, default=60, help="frames of the training sequence used")
@@ -53,16 +84,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[1/3] using the world already rendered in {data}")
     train_seq = (data / "train.txt").read_text().split()[0]
 
+    base = TrainOptions(data=str(data), preset="kitti-mono", batch_size=4, size=args.size, seed=args.seed,
+                        train_sequences=[train_seq], max_frames=args.max_frames, min_valid=1000)
+    args.chosen = args.steps is None
+    if args.chosen:
+        args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))
+        args.steps = steps_for_budget(args.seconds_per_step, args.minutes)
+        print(f"[2/3] {args.seconds_per_step:.2f} s a step here: {args.steps} steps per mode fit --minutes "
+              f"{args.minutes:g}")
     results = {}
     for mode in MODES:
         run = out / mode
         shutil.rmtree(run, ignore_errors=True)
         print(f"[2/3] training --aug {mode} on {train_seq} ({args.max_frames} frames), {args.steps} steps")
-        opts = TrainOptions(data=str(data), out=str(run), aug=mode, preset="kitti-mono", steps=args.steps,
-                            batch_size=4, size=args.size, seed=args.seed, train_sequences=[train_seq],
-                            max_frames=args.max_frames, checkpoint_every=max(args.steps // 2, 1),
-                            val_every=max(args.steps // 3, 1), min_valid=1000)
-        train(opts)
+        train(replace(base, out=str(run), aug=mode, steps=args.steps, checkpoint_every=max(args.steps // 2, 1),
+                      val_every=max(args.steps // 3, 1)))
         print(f"[3/3] evaluating {mode} on the test sequence")
         results[mode] = evaluate(data, run, run / "eval", vo_lengths=VO_LENGTHS)
 
@@ -82,7 +118,9 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
         "# Demo: SC-Depth on one short sequence, standard augmentation vs AugUndo", "",
         f"Synthetic world, trained on `{train_seq}` (first {args.max_frames} frames), {args.steps} steps, batch 4, "
         f"{args.size[0]}x{args.size[1]}, seed {args.seed}; evaluated on the held-out test sequence. "
-        f"Whole demo: {seconds / 60:.1f} min.", "",
+        f"Whole demo: {seconds / 60:.1f} min."
+        + (f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step "
+           "measured here)." if getattr(args, "chosen", False) else ""), "",
         "| mode | abs_rel | a1 | t_rel (%) | r_rel (deg/100m) |", "|---|---|---|---|---|",
     ]
     for mode, r in results.items():

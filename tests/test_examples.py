@@ -12,3 +12,28 @@ def test_plug_into_sc_depth_runs_and_masks_the_loss(capsys):
     assert len(lines) == 2 and all(line.startswith(f"step {i + 1}:") for i, line in enumerate(lines))
     values = dict(zip(lines[0].split()[2::2], map(float, lines[0].split()[3::2])))
     assert math.isfinite(values["loss"]) and 0 < values["photo_frac"] < 1
+
+
+def test_demo_steps_fit_the_budget():
+    demo = load_example("demo")
+    assert demo.steps_for_budget(3.0, 11.0) == 100  # 660 s / (2 modes x 3.3 s), a multiple of 10
+    assert demo.steps_for_budget(0.5, 11.0) == 600
+    assert demo.steps_for_budget(60.0, 11.0) == demo.STEP_RANGE[0]
+    assert demo.steps_for_budget(1e-4, 11.0) == demo.STEP_RANGE[1]
+
+
+def test_demo_runs_end_to_end_and_chooses_its_steps(tiny_world, tmp_path, monkeypatch, capsys):
+    demo = load_example("demo")
+    timed = []
+    monkeypatch.setattr(demo, "STEP_RANGE", (2, 5000))
+    real = demo.time_a_step
+    monkeypatch.setattr(demo, "time_a_step", lambda opts: timed.append(real(opts, timed=1)) or 1e3)
+    assert demo.main(["--minutes", "1", "--size", "64x96", "--max-frames", "10", "--out", str(tmp_path / "demo"),
+                      "--data", str(tiny_world)]) == 0
+    assert len(timed) == 1 and timed[0] > 0  # one calibration, really timed
+    summary = (tmp_path / "demo" / "summary.md").read_text()
+    assert "2 steps" in summary and "Steps chosen to fit 1 minutes" in summary
+    assert "| standard |" in summary and "| augundo |" in summary
+    # a sequence without a segment of the VO lengths has an error entry, not metrics: "n/a", no KeyError
+    assert demo._odometry_cell({"odometry": {"seq_09": {"error": "too short"}}}, "t_rel") == "n/a"
+    assert demo._odometry_cell({"odometry": {"a": {"t_rel": 2.0}, "b": {"error": "x"}}}, "t_rel") == "2.00"

@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
 
     base = TrainOptions(data=str(data), preset="kitti-mono", batch_size=4, size=args.size, seed=args.seed,
                         train_sequences=[train_seq], max_frames=args.max_frames, min_valid=1000)
-    args.chosen = args.steps is None
-    if args.chosen:
+    args.seconds_per_step = None  # measured when --steps is not given
+    if args.steps is None:
         args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))
         args.steps = steps_for_budget(args.seconds_per_step, args.minutes)
         print(f"[2/3] {args.seconds_per_step:.2f} s a step here: {args.steps} steps per mode fit --minutes "
@@ -120,7 +120,7 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
         f"{args.size[0]}x{args.size[1]}, seed {args.seed}; evaluated on the held-out test sequence. "
         f"Whole demo: {seconds / 60:.1f} min."
         + (f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step "
-           "measured here)." if getattr(args, "chosen", False) else ""), "",
+           "measured here)." if args.seconds_per_step is not None else ""), "",
         "| mode | abs_rel | a1 | t_rel (%) | r_rel (deg/100m) |", "|---|---|---|---|---|",
     ]
     for mode, r in results.items():

@@ -209,7 +209,7 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
             cells = [cell([r[k] for r in sel], digits[k]) for k in COLUMNS]
             lines.append(f"| {TITLES.get(method, method)} | {'on' if tag == 'all' else 'off'} | {len(sel)} | "
                          f"{statistics.fmean(r['sparsity'] for r in sel):.3f} | " + " | ".join(cells) +
-                         f" | {trapped_count([r.get('trapped') for r in sel])} |")
+                         f" | {trapped_count([r['trapped'] for r in sel])} |")
     return "\n".join(lines) + "\n"
 
 

@@ -291,8 +291,8 @@ def long_table(a: argparse.Namespace, results: dict, cols: list[tuple[str, str]]
             per = results[k][al][s]
             cells = [_cell([r[m] for r in per], d) for m, d in
                      (("t_rel", 2), ("r_rel", 2), ("ate", 3), ("rpe_t", 3), ("rpe_r", 3))]
-            flags = [trapped(Path(r["file"]).parent.parent / "log.csv") for r in per] \
-                if METHODS[k][1] == "sc_depth" else []  # RUN/eval/<seq>.txt -> RUN/log.csv
+            flags = [trapped(scdepth_eval_dir(a, METHODS[k][2], r["seed"]).parent / "log.csv") for r in per] \
+                if METHODS[k][1] == "sc_depth" else []
             lines.append(f"| {METHODS[k][0]} | {al} | {s} | " + " | ".join(cells) + f" | {len(per)} | "
                          f"{trapped_count(flags)} |")
     return "\n".join(lines) + "\n"

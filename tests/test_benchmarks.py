@@ -63,4 +63,6 @@ def test_loss_masks_benchmark(tiny_world, capsys):
 
 def test_pose_order_benchmark(one_step_run, tiny_world, capsys):
     out = _run("pose_order", ["--run", str(one_step_run), "--data", str(tiny_world)], capsys)
-    assert "cos" in out.lower() or "translation" in out.lower()
+    values = {line[:28].strip(): line[28:].strip() for line in out.splitlines()}
+    assert {"t(t, t+1)", "t(t+1, t)", "gt(t, t+1)", "cos(t, t+1)", "cos(t+1, t)"} <= set(values)
+    assert all(-1.0 <= float(values[k]) <= 1.0 for k in ("cos(t, t+1)", "cos(t+1, t)"))

@@ -250,13 +250,6 @@ FIELDS = ["variant", "folder", "aug", "disabled", "degree", "seed", "steps", *DE
           "trapped", "status", "seconds", "error"]
 
 
-def _flag(value: object) -> bool | None:
-    """A trapped cell as read back: bool, "True"/"False" from a CSV, or empty/None (unknown)."""
-    if isinstance(value, bool) or value is None:
-        return value
-    return {"true": True, "false": False}.get(str(value).strip().lower())
-
-
 def summarise(rows: list[dict]) -> list[dict]:
     """Per variant (first-seen order): n and mean/std over the seeds of every metric (ok runs only)."""
     groups: dict[str, list[dict]] = {}
@@ -267,7 +260,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         ok = [r for r in rs if r["status"] == "ok"]
         s = {"variant": label, "aug": rs[0]["aug"], "disabled": rs[0]["disabled"], "degree": rs[0]["degree"],
              "n": len(ok), "runs": len(rs), "steps": sorted({r["steps"] for r in ok if r["steps"] is not None}),
-             "trapped": trapped_count([_flag(r.get("trapped")) for r in ok])}
+             "trapped": trapped_count([r["trapped"] for r in ok])}
         for k in (*DEPTH_KEYS, *ODOMETRY_KEYS):
             vals = np.array([r[k] for r in ok], dtype=float)
             vals = vals[np.isfinite(vals)]
@@ -297,7 +290,7 @@ def table_markdown(summary: list[dict], codes: list[str]) -> str:
                 continue
             text = f"{s[k]:.4f}" + (f" ± {s[k + '_std']:.4f}" if math.isfinite(s[k + "_std"]) else "")
             cells.append(f"**{text}**" if s[k] == best[k] else text)
-        cells += [f"{s['n']}/{s['runs']}", s.get("trapped", "-")]
+        cells += [f"{s['n']}/{s['runs']}", s["trapped"]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -66,3 +66,22 @@ def test_pose_order_benchmark(one_step_run, tiny_world, capsys):
     values = {line[:28].strip(): line[28:].strip() for line in out.splitlines()}
     assert {"t(t, t+1)", "t(t+1, t)", "gt(t, t+1)", "cos(t, t+1)", "cos(t+1, t)"} <= set(values)
     assert all(-1.0 <= float(values[k]) <= 1.0 for k in ("cos(t, t+1)", "cos(t+1, t)"))
+
+
+def test_conv_efficiency_benchmark(capsys):
+    out = _run("conv_efficiency", ["--size", "64x64", "--batch-size", "1", "--repeats", "1", "--threads", "1",
+                                   "--step-seconds", "10"], capsys)
+    assert "ceiling: torch.mm" in out and "of the ceiling" in out and "at most from faster convolutions" in out
+    # every convolution of the step is listed: 3 depth-net calls and 4 pose-net calls of ResNet-18 nets
+    rows = [line for line in out.splitlines() if "->" in line and "x" in line.split()[1]]
+    assert sum(line.split()[-3] == "3" for line in rows) == 34 and sum(line.split()[-3] == "4" for line in rows) == 24
+
+
+def test_conv_efficiency_counts_multiply_accumulates_exactly():
+    bench = load_example("conv_efficiency", "benchmarks")
+    layers = bench.step_convolutions((64, 64), 2)
+    first = layers[0]  # the depth encoder's 7x7 stride-2 conv: no input gradient in a step
+    assert first["conv"].kernel_size == (7, 7) and not first["grad_input"]
+    assert bench.macs(first) == 2 * 32 * 32 * 64 * 3 * 49
+    block = next(x for x in layers if x["shape"] == (2, 64, 16, 16) and x["conv"].kernel_size == (3, 3))
+    assert block["grad_input"] and bench.macs(block) == 2 * 16 * 16 * 64 * 64 * 9

@@ -207,6 +207,21 @@ def test_disp_resnet_train_and_eval_outputs():
     assert isinstance(out, list) and len(out) == 1 and out[0].shape == (2, 1, 64, 224)
 
 
+def test_eval_skips_the_coarse_heads_and_keeps_the_finest_disparity():
+    net = DispResNet(18).eval()
+    x = torch.rand(2, 3, 64, 96)
+    calls = []
+    for s in range(4):
+        net.decoder.decoder[10 + s].register_forward_hook(lambda m, i, o, s=s: calls.append(s))
+    with torch.no_grad():
+        features = net.encoder((x - 0.45) / 0.225)
+        every = net.decoder(features)
+        calls.clear()
+        out = net(x)
+    assert calls == [0]  # the scale-1..3 heads did not run
+    assert torch.equal(out[0], every[0])
+
+
 @pytest.mark.parametrize("bias, value", [(50.0, 10.01), (-50.0, 0.01)])
 def test_disparity_is_10_sigmoid_plus_0_01(bias, value):
     net = DispResNet(18)

@@ -85,7 +85,9 @@ class DepthDecoder(nn.Module):
 
     Shape:
         - Input: the five encoder features of an (B, 3, H, W) image.
-        - Output: four disparities, finest first: (B, 1, H / 2^s, W / 2^s), s = 0..3.
+        - Output: four disparities, finest first: (B, 1, H / 2^s, W / 2^s), s = 0..3; with
+          ``finest_only=True`` the first alone, ``[(B, 1, H, W)]``: the three coarser heads are
+          not computed (the release computes them in eval mode too and drops them).
     """
 
     alpha = 10.0
@@ -108,7 +110,7 @@ class DepthDecoder(nn.Module):
         blocks += [_Conv3x3(dec[s], 1) for s in self.scales]  # ("dispconv", s)
         self.decoder = nn.ModuleList(blocks)
 
-    def forward(self, features: list[Tensor]) -> list[Tensor]:
+    def forward(self, features: list[Tensor], finest_only: bool = False) -> list[Tensor]:
         x, disps = features[-1], []
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
@@ -119,7 +121,7 @@ class DepthDecoder(nn.Module):
             if i > 0:
                 x = torch.cat([x, features[i - 1]], dim=1)
             x = self.decoder[2 * k + 1](x)
-            if i in self.scales:
+            if i in self.scales and (i == 0 or not finest_only):
                 disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
         return disps[::-1]
 
@@ -182,8 +184,7 @@ class DispResNet(nn.Module):
     def forward(self, img: Tensor) -> list[Tensor]:
         _check_images(img, "img", 3)
         x = normalize_image(img) if self.normalize_input else img
-        disps = self.decoder(self.encoder(x))
-        return disps if self.training else disps[:1]
+        return self.decoder(self.encoder(x), finest_only=not self.training)
 
 
 class PoseResNet(nn.Module):

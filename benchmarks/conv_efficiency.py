@@ -1,0 +1,144 @@
+"""How close the SC-Depth step's convolutions already run to this CPU's arithmetic ceiling.
+
+A training-step speed-up can only come from doing the same arithmetic faster or from doing less
+of it. This script measures the first on the machine it runs on:
+
+1. the **ceiling**: the multiply-accumulates per second of a large float32 matrix product
+   (``torch.mm``, 2048 x 2048, MKL), at the same thread count;
+2. **every convolution of one training step** (the depth net on 3 frames, the pose net on 4 pairs,
+   train mode, ``--size`` and ``--batch-size`` as the trainer would use them), found with forward
+   hooks on the project's networks: each distinct layer is timed alone, forward and forward +
+   backward (weight gradient, and input gradient where the step needs one), medians of
+   ``--repeats``, its multiply-accumulates counted exactly (output pixels x in/groups x out x kh x kw;
+   backward = 2x forward, or 1x where no input gradient is needed);
+3. the **bound**: the step's convolution time at the measured rates against the same arithmetic at
+   the ceiling. ``best possible`` is the factor a perfect convolution implementation could give
+   the convolutions, and ``step bound`` what that would give the whole step of ``--step-seconds``
+   (a measured step time, e.g. from ``train_step.py``; omitted, only the convolution bound is printed).
+
+    OMP_NUM_THREADS=2 python benchmarks/conv_efficiency.py --size 64x224 --batch-size 4 --threads 2 \
+        --step-seconds 2.957
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from integrations.args import size_arg  # noqa: E402
+from integrations.sc_depth.model.networks import DispResNet, PoseResNet  # noqa: E402
+
+DEPTH_CALLS, POSE_CALLS = 3, 4  # SC-Depth v1's step: depth of tgt + 2 refs; pose both ways for 2 refs
+
+
+def gemm_rate(threads: int, n: int = 2048, repeats: int = 5) -> float:
+    """Multiply-accumulates per second of an n x n float32 ``torch.mm`` (median of repeats)."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        torch.mm(a, b)
+        times.append(time.perf_counter() - t)
+    return n ** 3 / statistics.median(times)
+
+
+def step_convolutions(size: tuple[int, int], batch: int) -> list[dict]:
+    """Each conv layer of one step: its module, input shape, whether it needs an input gradient, calls."""
+    found: list[dict] = []
+
+    def record(calls: int):
+        def hook(module: nn.Module, inputs: tuple, output: torch.Tensor) -> None:
+            x = inputs[0]
+            found.append({"conv": module, "shape": tuple(x.shape), "grad_input": x.requires_grad,
+                          "out": tuple(output.shape), "calls": calls})
+        return hook
+
+    h, w = size
+    nets = ((DispResNet(18).train(), DEPTH_CALLS, (torch.rand(batch, 3, h, w),)),
+            (PoseResNet(18).train(), POSE_CALLS, (torch.rand(batch, 3, h, w), torch.rand(batch, 3, h, w))))
+    for net, calls, inputs in nets:
+        handles = [m.register_forward_hook(record(calls)) for m in net.modules() if isinstance(m, nn.Conv2d)]
+        net(*inputs)
+        for handle in handles:
+            handle.remove()
+    return found
+
+
+def macs(layer: dict) -> int:
+    conv: nn.Conv2d = layer["conv"]
+    _, c_out, oh, ow = layer["out"]
+    kh, kw = conv.kernel_size
+    return layer["shape"][0] * oh * ow * c_out * (conv.in_channels // conv.groups) * kh * kw
+
+
+def time_layer(layer: dict, repeats: int) -> tuple[float, float]:
+    """Median seconds of the layer's forward alone (no graph), and of a forward + backward."""
+    conv: nn.Conv2d = layer["conv"]
+    x = torch.randn(layer["shape"], requires_grad=layer["grad_input"])
+    grad = torch.randn(layer["out"])
+    fwd, both = [], []
+    for r in range(repeats + 1):
+        t = time.perf_counter()
+        with torch.no_grad():
+            conv(x)
+        t1 = time.perf_counter()
+        conv(x).backward(grad)
+        t2 = time.perf_counter()
+        if r:  # the first round warms up
+            fwd.append(t1 - t)
+            both.append(t2 - t1)
+    conv.zero_grad(set_to_none=True)
+    return statistics.median(fwd), statistics.median(both)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--size", type=size_arg, default=(64, 224), help="H x W of the frames (default: 64x224)")
+    ap.add_argument("--batch-size", type=int, default=4, help="frames per batch (default: 4)")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    ap.add_argument("--repeats", type=int, default=7, help="timed repeats per layer (default: 7)")
+    ap.add_argument("--step-seconds", type=float, default=None,
+                    help="a measured training-step time at this size, batch and thread count, for the step bound")
+    args = ap.parse_args(argv)
+
+    ceiling = gemm_rate(args.threads)
+    layers = step_convolutions(args.size, args.batch_size)
+    torch.set_num_threads(args.threads)
+    print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "
+          f"{args.size[0]}x{args.size[1]}, batch {args.batch_size}")
+    print(f"ceiling: torch.mm 2048^3 float32 = {ceiling / 1e9:.1f} GMAC/s")
+    print(f"{'layer (in -> out, kernel, input)':54s} {'calls':>5s} {'fwd GMAC/s':>10s} {'bwd GMAC/s':>10s}")
+    total_time = total_macs = 0.0
+    for layer in layers:
+        conv = layer["conv"]
+        fwd_s, both_s = time_layer(layer, args.repeats)
+        m = macs(layer)
+        bwd_m = m * (2 if layer["grad_input"] else 1)
+        total_time += layer["calls"] * both_s  # a step call: the forward (recording the graph), then the backward
+        total_macs += layer["calls"] * (m + bwd_m)
+        name = f"{conv.in_channels}->{conv.out_channels} {conv.kernel_size[0]}x{conv.kernel_size[1]} {layer['shape']}"
+        print(f"{name:54s} {layer['calls']:5d} {m / fwd_s / 1e9:10.1f} {bwd_m / max(both_s - fwd_s, 1e-9) / 1e9:10.1f}")
+    conv_time = total_time
+    at_ceiling = total_macs / ceiling
+    print(f"step's convolutions: {total_macs / 1e9:.2f} GMAC in {conv_time:.3f} s measured "
+          f"= {total_macs / conv_time / 1e9:.1f} GMAC/s, {total_macs / conv_time / ceiling:.0%} of the ceiling")
+    print(f"the same arithmetic at the ceiling: {at_ceiling:.3f} s; best possible for the convolutions: "
+          f"{conv_time / at_ceiling:.2f}x")
+    if args.step_seconds:
+        rest = max(args.step_seconds - conv_time, 0.0)
+        print(f"step bound: {args.step_seconds:.3f} s -> {rest + at_ceiling:.3f} s = "
+              f"{args.step_seconds / (rest + at_ceiling):.2f}x at most from faster convolutions")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

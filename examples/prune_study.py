@@ -39,6 +39,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from integrations.sc_depth.runfiles import last_step  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 
 AUGS = {"all": "augundo", "none": "none"}  # run-folder tag -> train --aug
@@ -65,10 +66,8 @@ class Job:
 def last_logged_step(run: Path) -> int:
     """The last step in RUN/log.csv (0 if none)."""
     try:
-        with (run / "log.csv").open() as f:
-            rows = list(csv.DictReader(f))
-        return int(rows[-1]["step"]) if rows else 0
-    except (FileNotFoundError, KeyError, ValueError):
+        return last_step(run / "log.csv") or 0
+    except ValueError:  # a damaged log: train it again
         return 0
 
 

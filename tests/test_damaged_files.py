@@ -128,3 +128,26 @@ def test_a_config_from_before_augment_refs_keeps_augmented_refs(run, tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(old))
     assert parse_train(["--config", str(tmp_path / "config.json"), "--out", str(tmp_path / "n")]).augment_refs
     assert not parse_train(["--data", old["data"], "--out", str(tmp_path / "m")]).augment_refs  # today's default
+
+
+def test_run_log_readers_say_missing_empty_and_damaged(tmp_path):
+    from integrations.sc_depth.runfiles import last_step, read_log
+    from integrations.sc_depth.stats import trapped
+
+    log = tmp_path / "log.csv"
+    assert read_log(log) is None and last_step(log) is None and trapped(log) is None
+    log.write_text("step,loss,t_fwd,t_norm\n")
+    assert read_log(log) == [] and last_step(log) == 0 and trapped(log) is None
+    log.write_text("step,loss,t_fwd,t_norm\n1,0.5,0.001,0.01\n2,0.4,0.0001,0.01\n")
+    assert last_step(log) == 2 and trapped(log) is True  # |mean t_fwd| = 0.00055 < 0.1 * 0.01
+    log.write_text("step,loss,t_fwd,t_norm\n1,0.5,0.001,0.01\n2,0.4")  # cut short mid-row: that row is left out
+    assert trapped(log) is False  # from step 1 alone: 0.001 >= 0.1 * 0.01
+    log.write_text("loss,t_fwd\n0.5,0.001\n")
+    with pytest.raises(ValueError, match="no 'step' column"):
+        trapped(log)
+    log.write_text("step,loss\n1,0.5\nx,0.4\n")
+    with pytest.raises(ValueError, match="damaged last row"):
+        last_step(log)
+    log.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    with pytest.raises(ValueError, match="log.csv"):
+        read_log(log)

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .runfiles import last_step
 from .stats import trapped, trapped_count
 
 __all__ = ["Variant", "plan", "collect", "main", "DEPTH_KEYS", "ODOMETRY_KEYS"]
@@ -216,14 +217,6 @@ def _mean_odometry(odometry: dict, key: str) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-def _trained_steps(folder: Path) -> int | None:
-    log = folder / "log.csv"
-    if not log.is_file():
-        return None
-    rows = log.read_text().strip().splitlines()
-    return int(rows[-1].split(",")[0]) if len(rows) > 1 else 0
-
-
 def read_run(folder: Path) -> dict | None:
     """One results.csv row from a run folder (None for a folder that is not a run)."""
     m = _FOLDER.match(folder.name)
@@ -232,7 +225,7 @@ def read_run(folder: Path) -> dict | None:
     v = Variant.from_slug(m.group("slug"))
     row: dict = {"variant": v.label, "folder": folder.name, "aug": v.aug, "disabled": "+".join(v.disable),
                  "degree": f"{v.degree[0]}:{v.degree[1]:g}" if v.degree else "", "seed": int(m.group("seed")),
-                 "steps": _trained_steps(folder), "trapped": trapped(folder / "log.csv")}
+                 "steps": last_step(folder / "log.csv"), "trapped": trapped(folder / "log.csv")}
     result = json.loads((folder / "result.json").read_text()) if (folder / "result.json").is_file() else {}
     metrics_file = folder / "eval" / "metrics.json"
     metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else None

@@ -5,6 +5,7 @@
   truncated, empty or not a checkpoint (a full disk or a copy cut short), instead of a pickle traceback.
 - :func:`rng_states` / :func:`set_rng_states`: the augmentation generator and torch's CPU RNG.
 - :class:`CsvLog`: ``log.csv`` / ``val.csv`` with a ``step`` column; rows past a checkpoint are dropped on resume.
+- :func:`read_log` / :func:`last_step`: read such a log back (the studies' readers of finished runs).
 """
 from __future__ import annotations
 
@@ -20,8 +21,8 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "Checkpoints", "jsonish",
-           "load_init_weights"]
+__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
+           "Checkpoints", "jsonish", "load_init_weights"]
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
@@ -76,6 +77,37 @@ def set_rng_states(generator: torch.Generator, states: dict) -> None:
 def jsonish(v: Any) -> Any:
     """A value as it is stored in config.json (tuples become lists)."""
     return json.loads(json.dumps(v))
+
+
+def read_log(path: str | Path) -> list[dict[str, str]] | None:
+    """The rows of a run's ``log.csv`` or ``val.csv`` as dicts of strings; None when the file is missing.
+
+    Raises ValueError naming the file when it is not a CSV log with a ``step`` column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            fields = reader.fieldnames or []
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise ValueError(f"{path}: not a CSV log ({type(e).__name__}: {e})") from None
+    if "step" not in fields:
+        raise ValueError(f"{path}: not a run log (no 'step' column in its header {fields})")
+    return rows
+
+
+def last_step(path: str | Path) -> int | None:
+    """The last logged step of a run's ``log.csv`` (0 for a header alone); None when the file is missing."""
+    rows = read_log(path)
+    if rows is None:
+        return None
+    try:
+        return int(rows[-1]["step"]) if rows else 0
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: damaged last row {rows[-1]!r}") from None
 
 
 class CsvLog:

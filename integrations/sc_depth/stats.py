@@ -7,12 +7,13 @@ target depth's range.
 """
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
 import torch
 from torch import Tensor
+
+from .runfiles import read_log
 
 __all__ = ["STEP_STATS", "LOG_FIELDS", "VAL_FIELDS", "diagnostics", "step_stats", "trapped", "trapped_count"]
 
@@ -73,11 +74,7 @@ def trapped(log_csv: str | Path, window: int = TRAP_WINDOW, ratio: float = TRAP_
     translation: ``|mean t_fwd| < ratio * mean t_norm``. None when the log is missing, has no
     ``t_fwd`` column (runs older than the diagnostics) or no finite row.
     """
-    path = Path(log_csv)
-    if not path.is_file():
-        return None
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_log(log_csv)
     if not rows or "t_fwd" not in rows[0]:
         return None
     pairs = [(float(r["t_fwd"]), float(r["t_norm"])) for r in rows if r.get("t_fwd") not in (None, "")]

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from integrations.sc_depth.model.losses import total_loss
 from integrations.sc_depth.model.networks import (
@@ -292,3 +293,35 @@ def test_one_training_step_reaches_every_network():
                     ("disp3", disp_net.decoder.decoder[13].conv.weight), ("pose_enc", pose_net.encoder.encoder.conv1.weight),
                     ("pose_dec", pose_net.decoder.net[3].weight)]:
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+
+
+@pytest.mark.parametrize("shape", [(2, 64, 32, 104), (2, 3, 7, 9), (1, 1, 1, 1), (1, 2, 1, 5), (3, 4, 6, 1)])
+def test_stem_maxpool_without_autograd_is_bit_identical(shape):
+    from integrations.sc_depth.model.resnet import MaxPool3x3
+
+    x = torch.randn(shape)
+    x.view(-1)[::5] = float("nan")
+    with torch.no_grad():
+        fast, ref = MaxPool3x3()(x), F.max_pool2d(x, 3, 2, 1)
+    assert fast.shape == ref.shape
+    assert torch.equal(fast.isnan(), ref.isnan()) and torch.equal(fast.nan_to_num(), ref.nan_to_num())
+
+
+def test_stem_maxpool_in_training_routes_the_gradient_as_aten():
+    from integrations.sc_depth.model.resnet import MaxPool3x3
+
+    x = torch.zeros(1, 1, 4, 4, requires_grad=True)  # every window ties
+    MaxPool3x3()(x).sum().backward()
+    y = torch.zeros(1, 1, 4, 4, requires_grad=True)
+    F.max_pool2d(y, 3, 2, 1).sum().backward()
+    assert torch.equal(x.grad, y.grad)  # one argmax per window, not a split between ties
+
+
+def test_eval_depth_equals_the_network_with_atens_maxpool():
+    torch.manual_seed(0)
+    net = DispResNet(18).eval()
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        fast = net(x)[0]
+        net.encoder.encoder.maxpool = torch.nn.MaxPool2d(3, 2, 1)
+        assert torch.equal(fast, net(x)[0])

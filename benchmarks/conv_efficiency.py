@@ -73,11 +73,32 @@ def step_convolutions(size: tuple[int, int], batch: int) -> list[dict]:
     return found
 
 
-def macs(layer: dict) -> int:
-    conv: nn.Conv2d = layer["conv"]
-    _, c_out, oh, ow = layer["out"]
+def conv_macs(conv: nn.Conv2d, out_shape: tuple[int, ...]) -> int:
+    """Multiply-accumulates of one forward of ``conv`` giving an output of ``out_shape`` (B, C_out, H, W)."""
+    b, c_out, oh, ow = out_shape
     kh, kw = conv.kernel_size
-    return layer["shape"][0] * oh * ow * c_out * (conv.in_channels // conv.groups) * kh * kw
+    return b * oh * ow * c_out * (conv.in_channels // conv.groups) * kh * kw
+
+
+def macs(layer: dict) -> int:
+    return conv_macs(layer["conv"], layer["out"])
+
+
+def forward_macs(net: nn.Module, *inputs: torch.Tensor) -> int:
+    """Multiply-accumulates of the convolutions in one forward of ``net`` on ``inputs`` (no gradient)."""
+    total = [0]
+
+    def hook(module: nn.Module, _inputs: tuple, output: torch.Tensor) -> None:
+        total[0] += conv_macs(module, tuple(output.shape))
+
+    handles = [m.register_forward_hook(hook) for m in net.modules() if isinstance(m, nn.Conv2d)]
+    try:
+        with torch.no_grad():
+            net(*inputs)
+    finally:
+        for handle in handles:
+            handle.remove()
+    return total[0]
 
 
 def time_layer(layer: dict, repeats: int) -> tuple[float, float]:

@@ -12,6 +12,11 @@ round-robin, so the noise of a shared machine hits every variant alike; medians 
 their ratio to dense, for the whole depth network and for its encoder alone (the decoder is not
 pruned, and costs about as much as the dense encoder). CUDA rows follow when a GPU is present (synchronised timing).
 
+On the CPU a last line bounds what the shrunk network can give with its decoder as it is: the
+convolutions' multiply-accumulates (counted with hooks), the ``torch.mm`` ceiling of
+``conv_efficiency.py``, and dense / (the decoder's measured time + the shrunk encoder's
+convolutions at the ceiling, with nothing else in the encoder).
+
     OMP_NUM_THREADS=2 python benchmarks/prune_speed.py --size 128x416 --batch-size 1 --repeats 20
 """
 from __future__ import annotations
@@ -30,6 +35,9 @@ from integrations.args import size_arg
 from integrations.sc_depth.model.networks import DispResNet
 from integrations.sc_depth.pruning import Pruner
 from integrations.sc_depth.pruning.shrink import kept_channels, shrink
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from conv_efficiency import forward_macs, gemm_rate  # noqa: E402
 
 
 def variants(sparsity: float, seed: int = 0) -> dict[str, DispResNet]:
@@ -83,6 +91,21 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
         e = k + " (encoder)"
         print(f"| {k} | {params[k] / 1e6:.2f} M | {ms[k]:.1f} | {ms['dense'] / ms[k]:.2f}x | {ms[e]:.1f} | "
               f"{ms['dense (encoder)'] / ms[e]:.2f}x |")
+    if device == "cpu":
+        bound(nets, x, ms)
+
+
+def bound(nets: dict[str, DispResNet], x: torch.Tensor, ms: dict[str, float]) -> None:
+    """What the shrunk network could give at most with its decoder as it is (BENCHMARKS.md)."""
+    ceiling = gemm_rate(torch.get_num_threads())
+    mac = {k: (forward_macs(nets[k], x), forward_macs(nets[k].encoder, x)) for k in ("dense", "filter shrunk")}
+    decoder_ms = ms["filter shrunk"] - ms["filter shrunk (encoder)"]
+    best = decoder_ms + mac["filter shrunk"][1] / ceiling * 1e3
+    print(f"arithmetic (GMAC, whole / encoder): dense {mac['dense'][0] / 1e9:.2f} / {mac['dense'][1] / 1e9:.2f}, "
+          f"filter shrunk {mac['filter shrunk'][0] / 1e9:.2f} / {mac['filter shrunk'][1] / 1e9:.2f}; "
+          f"torch.mm ceiling {ceiling / 1e9:.1f} GMAC/s")
+    print(f"bound: the shrunk encoder's convolutions at the ceiling and nothing else in it, the decoder as measured "
+          f"({decoder_ms:.1f} ms): {best:.1f} ms, dense / filter shrunk <= {ms['dense'] / best:.2f}x")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -308,8 +308,8 @@ def plot_ablation(path: Path, summary: list[dict]) -> Path:
     colours = ["tab:blue" if s["aug"] == "augundo" else "tab:gray" for s in rows]
     ax.bar(x, [s["abs_rel"] for s in rows], yerr=err, capsize=3, color=colours)
     ax.set_xticks(x, [s["variant"] for s in rows], rotation=45, ha="right")
-    ax.set_ylabel("abs_rel (mean ± std over seeds)")
-    ax.set_title("abs_rel per variant (all = augundo, the whole preset)")
+    ax.set_ylabel("abs_rel, mean ± std over seeds", fontsize=9)
+    ax.set_title("abs_rel per variant\n(all = augundo, the whole preset)", fontsize=10)  # fits a 3-bar figure
     fig.tight_layout()
     fig.savefig(path)
     return path

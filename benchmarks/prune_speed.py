@@ -13,8 +13,8 @@ their ratio to dense, for the whole depth network and for its encoder alone (the
 pruned, and costs about as much as the dense encoder). CUDA rows follow when a GPU is present (synchronised timing).
 
 On the CPU a last line bounds what the shrunk network can give with its decoder as it is: the
-convolutions' multiply-accumulates (counted with hooks), the ``torch.mm`` ceiling of
-``conv_efficiency.py``, and dense / (the decoder's measured time + the shrunk encoder's
+convolutions' multiply-accumulates (counted with hooks), the ceiling (a 1024^3 float32 ``torch.mm``,
+timed in the same interleaved rounds as the networks), and dense / (the decoder's measured time + the shrunk encoder's
 convolutions at the ceiling, with nothing else in the encoder).
 
     OMP_NUM_THREADS=2 python benchmarks/prune_speed.py --size 128x416 --batch-size 1 --repeats 20
@@ -37,7 +37,9 @@ from integrations.sc_depth.pruning import Pruner
 from integrations.sc_depth.pruning.shrink import kept_channels, shrink
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from conv_efficiency import forward_macs, gemm_rate  # noqa: E402
+from conv_efficiency import forward_macs  # noqa: E402
+
+GEMM_N = 1024  # the ceiling: multiply-accumulates per second of an N x N float32 torch.mm
 
 
 def variants(sparsity: float, seed: int = 0) -> dict[str, DispResNet]:
@@ -82,6 +84,9 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
     for k, n in nets.items():
         calls[k] = lambda n=n: n(x)
         calls[k + " (encoder)"] = lambda n=n: n.encoder(x)
+    if device == "cpu":  # the arithmetic ceiling, timed in the same rounds as the networks (same noise)
+        a, b = torch.randn(GEMM_N, GEMM_N), torch.randn(GEMM_N, GEMM_N)
+        calls["torch.mm"] = lambda: torch.mm(a, b)
     ms = time_all(calls, x.is_cuda, repeats)
     params = {k: sum(p.numel() for p in n.parameters()) for k, n in nets.items()}
     print(f"\n{device}: input {tuple(x.shape)}, medians of {repeats} interleaved repeats")
@@ -97,7 +102,7 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
 
 def bound(nets: dict[str, DispResNet], x: torch.Tensor, ms: dict[str, float]) -> None:
     """What the shrunk network could give at most with its decoder as it is (BENCHMARKS.md)."""
-    ceiling = gemm_rate(torch.get_num_threads())
+    ceiling = GEMM_N ** 3 / (ms["torch.mm"] / 1e3)
     mac = {k: (forward_macs(nets[k], x), forward_macs(nets[k].encoder, x)) for k in ("dense", "filter shrunk")}
     decoder_ms = ms["filter shrunk"] - ms["filter shrunk (encoder)"]
     best = decoder_ms + mac["filter shrunk"][1] / ceiling * 1e3

@@ -127,16 +127,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=4, help="frames per batch (default: 4)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     ap.add_argument("--repeats", type=int, default=7, help="timed repeats per layer (default: 7)")
+    ap.add_argument("--ceiling-size", type=int, default=2048,
+                    help="N of the N x N x N torch.mm that measures the ceiling (default: 2048)")
     ap.add_argument("--step-seconds", type=float, default=None,
                     help="a measured training-step time at this size, batch and thread count, for the step bound")
     args = ap.parse_args(argv)
 
-    ceiling = gemm_rate(args.threads)
+    ceiling = gemm_rate(args.threads, args.ceiling_size)
     layers = step_convolutions(args.size, args.batch_size)
     torch.set_num_threads(args.threads)
     print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "
           f"{args.size[0]}x{args.size[1]}, batch {args.batch_size}")
-    print(f"ceiling: torch.mm 2048^3 float32 = {ceiling / 1e9:.1f} GMAC/s")
+    print(f"ceiling: torch.mm {args.ceiling_size}^3 float32 = {ceiling / 1e9:.1f} GMAC/s")
     print(f"{'layer (in -> out, kernel, input)':54s} {'calls':>5s} {'fwd GMAC/s':>10s} {'bwd GMAC/s':>10s}")
     total_time = total_macs = 0.0
     for layer in layers:

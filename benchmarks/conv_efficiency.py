@@ -38,9 +38,8 @@ from integrations.sc_depth.model.networks import DispResNet, PoseResNet  # noqa:
 DEPTH_CALLS, POSE_CALLS = 3, 4  # SC-Depth v1's step: depth of tgt + 2 refs; pose both ways for 2 refs
 
 
-def gemm_rate(threads: int, n: int = 2048, repeats: int = 5) -> float:
-    """Multiply-accumulates per second of an n x n float32 ``torch.mm`` (median of repeats)."""
-    torch.set_num_threads(threads)
+def gemm_rate(n: int = 2048, repeats: int = 5) -> float:
+    """Multiply-accumulates per second of an n x n float32 ``torch.mm`` (median of repeats) at torch's threads."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     torch.mm(a, b)
     times = []
@@ -78,10 +77,6 @@ def conv_macs(conv: nn.Conv2d, out_shape: tuple[int, ...]) -> int:
     b, c_out, oh, ow = out_shape
     kh, kw = conv.kernel_size
     return b * oh * ow * c_out * (conv.in_channels // conv.groups) * kh * kw
-
-
-def macs(layer: dict) -> int:
-    return conv_macs(layer["conv"], layer["out"])
 
 
 def forward_macs(net: nn.Module, *inputs: torch.Tensor) -> int:
@@ -133,24 +128,23 @@ def main(argv: list[str] | None = None) -> int:
                     help="a measured training-step time at this size, batch and thread count, for the step bound")
     args = ap.parse_args(argv)
 
-    ceiling = gemm_rate(args.threads, args.ceiling_size)
-    layers = step_convolutions(args.size, args.batch_size)
     torch.set_num_threads(args.threads)
+    ceiling = gemm_rate(args.ceiling_size)
+    layers = step_convolutions(args.size, args.batch_size)
     print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "
           f"{args.size[0]}x{args.size[1]}, batch {args.batch_size}")
     print(f"ceiling: torch.mm {args.ceiling_size}^3 float32 = {ceiling / 1e9:.1f} GMAC/s")
     print(f"{'layer (in -> out, kernel, input)':54s} {'calls':>5s} {'fwd GMAC/s':>10s} {'bwd GMAC/s':>10s}")
-    total_time = total_macs = 0.0
+    conv_time = total_macs = 0.0
     for layer in layers:
         conv = layer["conv"]
         fwd_s, both_s = time_layer(layer, args.repeats)
-        m = macs(layer)
+        m = conv_macs(conv, layer["out"])
         bwd_m = m * (2 if layer["grad_input"] else 1)
-        total_time += layer["calls"] * both_s  # a step call: the forward (recording the graph), then the backward
+        conv_time += layer["calls"] * both_s  # a step call: the forward (recording the graph), then the backward
         total_macs += layer["calls"] * (m + bwd_m)
         name = f"{conv.in_channels}->{conv.out_channels} {conv.kernel_size[0]}x{conv.kernel_size[1]} {layer['shape']}"
         print(f"{name:54s} {layer['calls']:5d} {m / fwd_s / 1e9:10.1f} {bwd_m / max(both_s - fwd_s, 1e-9) / 1e9:10.1f}")
-    conv_time = total_time
     at_ceiling = total_macs / ceiling
     print(f"step's convolutions: {total_macs / 1e9:.2f} GMAC in {conv_time:.3f} s measured "
           f"= {total_macs / conv_time / 1e9:.1f} GMAC/s, {total_macs / conv_time / ceiling:.0%} of the ceiling")

@@ -82,6 +82,6 @@ def test_conv_efficiency_counts_multiply_accumulates_exactly():
     layers = bench.step_convolutions((64, 64), 2)
     first = layers[0]  # the depth encoder's 7x7 stride-2 conv: no input gradient in a step
     assert first["conv"].kernel_size == (7, 7) and not first["grad_input"]
-    assert bench.macs(first) == 2 * 32 * 32 * 64 * 3 * 49
+    assert bench.conv_macs(first["conv"], first["out"]) == 2 * 32 * 32 * 64 * 3 * 49
     block = next(x for x in layers if x["shape"] == (2, 64, 16, 16) and x["conv"].kernel_size == (3, 3))
-    assert block["grad_input"] and bench.macs(block) == 2 * 16 * 16 * 64 * 64 * 9
+    assert block["grad_input"] and bench.conv_macs(block["conv"], block["out"]) == 2 * 16 * 16 * 64 * 64 * 9

@@ -142,6 +142,8 @@ def test_run_log_readers_say_missing_empty_and_damaged(tmp_path):
     assert last_step(log) == 2 and trapped(log) is True  # |mean t_fwd| = 0.00055 < 0.1 * 0.01
     log.write_text("step,loss,t_fwd,t_norm\n1,0.5,0.001,0.01\n2,0.4")  # cut short mid-row: that row is left out
     assert trapped(log) is False  # from step 1 alone: 0.001 >= 0.1 * 0.01
+    log.write_text("step,loss,t_fwd,t_norm\n1,0.5,0.001,0.01\n2,0.4,0.0001")  # cut after t_fwd: no t_norm
+    assert trapped(log) is False
     log.write_text("loss,t_fwd\n0.5,0.001\n")
     with pytest.raises(ValueError, match="no 'step' column"):
         trapped(log)
@@ -151,3 +153,30 @@ def test_run_log_readers_say_missing_empty_and_damaged(tmp_path):
     log.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
     with pytest.raises(ValueError, match="log.csv"):
         read_log(log)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("step,loss\n1,0.5\nx,0.4\n", "damaged log, cannot resume it"),  # a step that is not an integer
+    ("loss\n0.5\n", "no 'step' column"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00", "not a CSV log"),
+])
+def test_resume_names_a_damaged_log(tmp_path, text, message):
+    from integrations.sc_depth.runfiles import CsvLog
+
+    log = tmp_path / "log.csv"
+    log.write_bytes(text) if isinstance(text, bytes) else log.write_text(text)
+    before = log.read_bytes()
+    with pytest.raises(ValueError, match=message) as err:
+        CsvLog(log, True, ["step", "loss"]).truncate_after(1)
+    assert "log.csv" in str(err.value) and log.read_bytes() == before  # named, and left as it was
+
+
+def test_resume_keeps_the_rows_up_to_the_checkpoint(tmp_path):
+    from integrations.sc_depth.runfiles import CsvLog
+
+    log = tmp_path / "log.csv"
+    CsvLog(log, True, ["step", "loss"]).truncate_after(3)  # missing: started with its header
+    assert log.read_text().splitlines() == ["step,loss"]
+    log.write_text("step,loss\n1,0.5\n2,0.4\n3,0.3\n")
+    CsvLog(log, True, ["step", "loss"]).truncate_after(2)
+    assert log.read_text().splitlines() == ["step,loss", "1,0.5", "2,0.4"]

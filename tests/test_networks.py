@@ -215,7 +215,7 @@ def test_eval_skips_the_coarse_heads_and_keeps_the_finest_disparity():
     for s in range(4):
         net.decoder.decoder[10 + s].register_forward_hook(lambda m, i, o, s=s: calls.append(s))
     with torch.no_grad():
-        features = net.encoder((x - 0.45) / 0.225)
+        features = net.encoder(normalize_image(x))
         every = net.decoder(features)
         calls.clear()
         out = net(x)
@@ -295,12 +295,14 @@ def test_one_training_step_reaches_every_network():
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
 
 
+@pytest.mark.parametrize("nan_every", [0, 97])  # no NaN; a few, so most windows still compare numbers
 @pytest.mark.parametrize("shape", [(2, 64, 32, 104), (2, 3, 7, 9), (1, 1, 1, 1), (1, 2, 1, 5), (3, 4, 6, 1)])
-def test_stem_maxpool_without_autograd_is_bit_identical(shape):
+def test_stem_maxpool_without_autograd_is_bit_identical(shape, nan_every):
     from integrations.sc_depth.model.resnet import MaxPool3x3
 
     x = torch.randn(shape)
-    x.view(-1)[::5] = float("nan")
+    if nan_every:
+        x.view(-1)[::nan_every] = float("nan")
     with torch.no_grad():
         fast, ref = MaxPool3x3()(x), F.max_pool2d(x, 3, 2, 1)
     assert fast.shape == ref.shape

@@ -125,12 +125,12 @@ class CsvLog:
         """Keep the rows up to ``step`` (a resumed run logs each step once); atomic."""
         if not self.active:
             return
-        if not self.path.exists():
+        logged = read_log(self.path)  # names the file when it is not a CSV log with a step column
+        if logged is None:
             return self.start()
         try:
-            with self.path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-        except (KeyError, ValueError, TypeError, UnicodeDecodeError, csv.Error) as e:
+            rows = [r for r in logged if int(r["step"]) <= step]
+        except (ValueError, TypeError) as e:  # a step that is not an integer, or a row cut before it
             raise ValueError(f"{self.path}: damaged log, cannot resume it ({type(e).__name__}: {e})") from None
 
         def write(f: IO[bytes]) -> None:

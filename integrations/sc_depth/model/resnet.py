@@ -50,13 +50,12 @@ class MaxPool3x3(nn.MaxPool2d):
 def _max3_stride2(x: Tensor, dim: int) -> Tensor:
     """max(x[2i-1], x[2i], x[2i+1]) along ``dim``, out-of-range neighbours left out (padding 1)."""
     even, odd = x[(slice(None),) * dim + (slice(0, None, 2),)], x[(slice(None),) * dim + (slice(1, None, 2),)]
-    n, m = even.shape[dim], odd.shape[dim]  # n = m or m + 1
-    out = even.clone() if n > m else torch.maximum(even, odd)
-    if n > m:
-        out.narrow(dim, 0, m).copy_(torch.maximum(even.narrow(dim, 0, m), odd))
-    if n > 1:
-        rest = out.narrow(dim, 1, n - 1)
-        torch.maximum(rest, odd.narrow(dim, 0, n - 1), out=rest)
+    n, m = even.shape[dim], odd.shape[dim]  # n = m, or m + 1 for an odd length
+    out = even.clone()
+    head = out.narrow(dim, 0, m)  # x[2i] against x[2i+1]
+    torch.maximum(head, odd, out=head)
+    rest = out.narrow(dim, 1, n - 1)  # and against x[2i-1]
+    torch.maximum(rest, odd.narrow(dim, 0, n - 1), out=rest)
     return out
 
 

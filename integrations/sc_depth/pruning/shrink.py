@@ -12,7 +12,8 @@ A filter-pruned 3x3 convolution's removed output channels are exactly zero after
 - ``conv2`` of a bottleneck (ResNet-50): its filters, BatchNorm entries and ``conv3``'s input channels.
 
 The outputs equal the masked network's up to the summation order of the smaller convolutions
-(tests/test_pruning_train.py: identical in float64 to 1e-10, float32 to 1e-5).
+(tests/test_pruning.py: identical in float64 to 1e-10, float32 to 1e-5; tests/test_pruning_train.py
+checks ``export --shrink`` files the same way).
 """
 from __future__ import annotations
 

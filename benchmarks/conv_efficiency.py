@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations.args import size_arg  # noqa: E402
@@ -80,20 +81,18 @@ def conv_macs(conv: nn.Conv2d, out_shape: tuple[int, ...]) -> int:
 
 
 def forward_macs(net: nn.Module, *inputs: torch.Tensor) -> int:
-    """Multiply-accumulates of the convolutions in one forward of ``net`` on ``inputs`` (no gradient)."""
-    total = [0]
+    """Multiply-accumulates of the convolutions and matrix products one forward of ``net`` runs (no gradient).
 
-    def hook(module: nn.Module, _inputs: tuple, output: torch.Tensor) -> None:
-        total[0] += conv_macs(module, tuple(output.shape))
-
-    handles = [m.register_forward_hook(hook) for m in net.modules() if isinstance(m, nn.Conv2d)]
-    try:
-        with torch.no_grad():
-            net(*inputs)
-    finally:
-        for handle in handles:
-            handle.remove()
-    return total[0]
+    Counted at the operator level (``torch.utils.flop_counter``, flops / 2), so what runs is what
+    is counted: without autograd the depth decoder's upsampled convolutions run as 2x2 phase
+    convolutions and its heads as matrix products (docs/sc_depth_model.md), not as the modules' 3x3s.
+    A first, uncounted call builds what the network caches (the decoder's phase kernels).
+    """
+    with torch.no_grad():
+        net(*inputs)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        net(*inputs)
+    return counter.get_total_flops() // 2
 
 
 def time_layer(layer: dict, repeats: int) -> tuple[float, float]:

@@ -11,6 +11,9 @@ Each variant is timed in eval mode under ``torch.inference_mode``; repeats are i
 round-robin, so the noise of a shared machine hits every variant alike; medians are printed with
 their ratio to dense, for the whole depth network and for its encoder alone (the decoder is not
 pruned, and costs about as much as the dense encoder). CUDA rows follow when a GPU is present (synchronised timing).
+The networks run the default eval path (``DepthDecoder`` with ``fast_eval``: upsampled convolutions
+by phases, heads as matrix products); one more line times the dense network with the release's
+operations (``fast_eval = False``), the same weights, in the same rounds.
 
 On the CPU a last line bounds what the shrunk network can give with its decoder as it is: the
 convolutions' multiply-accumulates (counted with hooks), the ceiling (a 1024^3 float32 ``torch.mm``,
@@ -84,6 +87,9 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
     for k, n in nets.items():
         calls[k] = lambda n=n: n(x)
         calls[k + " (encoder)"] = lambda n=n: n.encoder(x)
+    release = copy.deepcopy(nets["dense"])  # the same weights, the release's decoder operations (fast_eval off)
+    release.decoder.fast_eval = False
+    calls["dense, release ops"] = lambda: release(x)
     if device == "cpu":  # the arithmetic ceiling, timed in the same rounds as the networks (same noise)
         a, b = torch.randn(GEMM_N, GEMM_N), torch.randn(GEMM_N, GEMM_N)
         calls["torch.mm"] = lambda: torch.mm(a, b)
@@ -96,6 +102,8 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
         e = k + " (encoder)"
         print(f"| {k} | {params[k] / 1e6:.2f} M | {ms[k]:.1f} | {ms['dense'] / ms[k]:.2f}x | {ms[e]:.1f} | "
               f"{ms['dense (encoder)'] / ms[e]:.2f}x |")
+    print(f"the dense network with the release's decoder operations (decoder.fast_eval = False): "
+          f"{ms['dense, release ops']:.1f} ms; the default eval path is {ms['dense, release ops'] / ms['dense']:.2f}x faster")
     if device == "cpu":
         bound(nets, x, ms)
 

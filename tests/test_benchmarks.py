@@ -53,6 +53,7 @@ def test_train_step_benchmark_variants(capsys):
 def test_prune_speed_benchmark(capsys):
     out = _run("prune_speed", ["--size", "64x64", "--repeats", "1"], capsys)
     assert "filter shrunk" in out and "torch.mm ceiling" in out and "dense / filter shrunk <=" in out
+    assert "release's decoder operations" in out
 
 
 def test_loss_masks_benchmark(tiny_world, capsys):
@@ -85,3 +86,28 @@ def test_conv_efficiency_counts_multiply_accumulates_exactly():
     assert bench.conv_macs(first["conv"], first["out"]) == 2 * 32 * 32 * 64 * 3 * 49
     block = next(x for x in layers if x["shape"] == (2, 64, 16, 16) and x["conv"].kernel_size == (3, 3))
     assert block["grad_input"] and bench.conv_macs(block["conv"], block["out"]) == 2 * 16 * 16 * 64 * 64 * 9
+
+
+def test_forward_macs_counts_what_runs():
+    bench = load_example("conv_efficiency", "benchmarks")
+    conv = torch.nn.Conv2d(3, 8, 3, padding=1)
+    assert bench.forward_macs(conv, torch.rand(2, 3, 10, 12)) == 2 * 10 * 12 * 8 * 3 * 9
+    # the depth net without autograd: the encoder's convolutions as they are, the decoder's upsampled
+    # convolutions as four 2x2 phases on the (h+1) x (w+1) replicate-padded map, the head as a 9 x 16 product
+    # (a first call builds the phase kernels; forward_macs does not count it)
+    from integrations.sc_depth.model.networks import DispResNet
+
+    net = DispResNet(18).eval()
+    H, W = 64, 96
+    enc = bench.forward_macs(net.encoder, torch.rand(1, 3, H, W))
+    enc_ch, dec_ch = (64, 64, 128, 256, 512), (16, 32, 64, 128, 256)
+    dec, cin = 0, 512
+    for i in range(4, -1, -1):
+        h, w = H // 2 ** (i + 1), W // 2 ** (i + 1)  # the level's input size; it outputs 2h x 2w
+        dec += 9 * cin * dec_ch[i] * h * w  # upconv (i, 0)
+        dec += 4 * dec_ch[i] * dec_ch[i] * 4 * (h + 1) * (w + 1)  # the upsampled channels, by phases
+        if i > 0:
+            dec += 9 * enc_ch[i - 1] * dec_ch[i] * 4 * h * w  # the skip channels, 3x3
+        cin = dec_ch[i]
+    dec += 9 * 16 * (H + 2) * (W + 2)  # the finest head: the product runs over the padded map
+    assert bench.forward_macs(net, torch.rand(1, 3, H, W)) == enc + dec

@@ -7,6 +7,7 @@ import torch.nn.functional as F
 
 from integrations.sc_depth.model.losses import total_loss
 from integrations.sc_depth.model.networks import (
+    DepthDecoder,
     DispResNet,
     PoseResNet,
     ResNetEncoder,
@@ -212,8 +213,10 @@ def test_eval_skips_the_coarse_heads_and_keeps_the_finest_disparity():
     net = DispResNet(18).eval()
     x = torch.rand(2, 3, 64, 96)
     calls = []
-    for s in range(4):
-        net.decoder.decoder[10 + s].register_forward_hook(lambda m, i, o, s=s: calls.append(s))
+    for s in range(4):  # a head runs as a module call, or as forward_one_channel without autograd
+        head = net.decoder.decoder[10 + s]
+        head.register_forward_hook(lambda m, i, o, s=s: calls.append(s))
+        head.forward_one_channel = lambda x, f=head.forward_one_channel, s=s: (calls.append(s), f(x))[1]
     with torch.no_grad():
         features = net.encoder(normalize_image(x))
         every = net.decoder(features)
@@ -327,3 +330,109 @@ def test_eval_depth_equals_the_network_with_atens_maxpool():
         fast = net(x)[0]
         net.encoder.encoder.maxpool = torch.nn.MaxPool2d(3, 2, 1)
         assert torch.equal(fast, net(x)[0])
+
+
+# ---------------------------------------------------------------- eval-path decoder (phases, heads)
+
+def _release_decoder(dec, features):
+    """The release's DepthDecoder forward: upsample, concatenate, convolve; all four heads."""
+    x, disps = features[-1], []
+    for k, i in enumerate(range(4, -1, -1)):
+        x = F.elu(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), dec.decoder[2 * k].conv.conv.weight,
+                           dec.decoder[2 * k].conv.conv.bias))
+        x = F.interpolate(x, scale_factor=2, mode="nearest")
+        if i > 0:
+            x = torch.cat([x, features[i - 1]], dim=1)
+        blk = dec.decoder[2 * k + 1].conv.conv
+        x = F.elu(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), blk.weight, blk.bias))
+        head = dec.decoder[10 + i].conv if i < 4 else None
+        if head is not None:
+            disps.append(10 * torch.sigmoid(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), head.weight, head.bias)) + 0.01)
+    return disps[::-1]
+
+
+def _random_features(b, h, w, dtype, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    chans = (64, 64, 128, 256, 512)
+    return [torch.randn(b, c, h // 2 ** (s + 1), w // 2 ** (s + 1), generator=g, dtype=dtype) for s, c in enumerate(chans)]
+
+
+@pytest.mark.parametrize("size", [(64, 64), (64, 224), (96, 160)])
+def test_eval_decoder_equals_the_release_operations_in_float64(size):
+    torch.manual_seed(1)
+    dec = DepthDecoder((64, 64, 128, 256, 512)).double()
+    with torch.no_grad():
+        for m in dec.modules():  # biases away from zero, so a misplaced bias or phase shows
+            if isinstance(m, torch.nn.Conv2d):
+                m.bias.uniform_(-0.5, 0.5)
+        feats = _random_features(2, *size, torch.float64)
+        fast = dec(feats)
+        ref = _release_decoder(dec, feats)
+    assert [t.shape for t in fast] == [t.shape for t in ref]
+    for a, b in zip(fast, ref):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+
+
+def test_eval_decoder_float32_is_within_rounding_and_training_runs_the_release_operations():
+    torch.manual_seed(2)
+    dec = DepthDecoder((64, 64, 128, 256, 512))
+    feats = _random_features(1, 64, 224, torch.float32, seed=3)
+    with torch.no_grad():
+        fast = dec(feats, finest_only=True)[0]
+        ref = _release_decoder(dec, feats)[0]
+    torch.testing.assert_close(fast, ref, rtol=0, atol=2e-5)
+    trained = dec(feats)  # autograd on: the release's operations, bit for bit
+    assert torch.equal(trained[0].detach(), ref)
+
+
+def test_eval_decoder_follows_weight_changes():
+    torch.manual_seed(4)
+    dec = DepthDecoder((64, 64, 128, 256, 512)).double()
+    feats = _random_features(1, 64, 96, torch.float64)
+    with torch.no_grad():
+        before = dec(feats, finest_only=True)[0]
+        for m in dec.modules():  # in place, as an optimiser step or load_state_dict does
+            if isinstance(m, torch.nn.Conv2d):
+                m.weight.mul_(-1.5)
+        after = dec(feats, finest_only=True)[0]
+        ref = _release_decoder(dec, feats)[0]
+        assert not torch.allclose(before, after)
+        torch.testing.assert_close(after, ref, rtol=0, atol=1e-12)
+        for block in dec.decoder[1:10:2]:  # a new parameter object; then a swapped storage
+            block.conv.conv.weight = torch.nn.Parameter(torch.randn_like(block.conv.conv.weight))
+        torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=1e-12)
+        for block in dec.decoder[1:10:2]:
+            block.conv.conv.weight.data = torch.randn_like(block.conv.conv.weight)
+        torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=1e-12)
+
+
+def test_one_channel_head_matches_conv2d():
+    from integrations.sc_depth.model.networks import _one_channel_conv3x3
+
+    g = torch.Generator().manual_seed(5)
+    xp = torch.randn(3, 16, 9, 13, generator=g, dtype=torch.float64)
+    w, b = torch.randn(1, 16, 3, 3, generator=g, dtype=torch.float64), torch.randn(1, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(_one_channel_conv3x3(xp, w, b), F.conv2d(xp, w, b), rtol=0, atol=1e-12)
+    torch.testing.assert_close(_one_channel_conv3x3(xp, w, None), F.conv2d(xp, w), rtol=0, atol=1e-12)
+
+
+def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
+    torch.manual_seed(6)
+    dec = DepthDecoder((64, 64, 128, 256, 512))
+    feats = _random_features(1, 64, 96, torch.float32, seed=7)
+    dec.fast_eval = False
+    with torch.no_grad():
+        out = dec(feats)
+    assert all(torch.equal(a, b) for a, b in zip(out, _release_decoder(dec, feats)))
+
+
+def test_bilinear_decoder_keeps_its_upsampling_and_runs_the_fast_heads():
+    torch.manual_seed(8)
+    dec = DepthDecoder((64, 64, 128, 256, 512), upsample_mode="bilinear").double()
+    feats = _random_features(1, 64, 96, torch.float64, seed=9)
+    with torch.no_grad():
+        fast = dec(feats)
+        dec.fast_eval = False
+        ref = dec(feats)
+    for a, b in zip(fast, ref):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)

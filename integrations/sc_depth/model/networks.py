@@ -59,6 +59,33 @@ class _Conv3x3(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.conv(self.pad(x))
 
+    def forward_one_channel(self, x: Tensor) -> Tensor:
+        """``forward`` of a 1-output convolution (a disparity head) as one matrix product and nine shifted sums.
+
+        ``T = W (9 x C) @ x_padded (C x HW)``, then ``out = b + sum_k T[k]`` shifted by tap k: the
+        same sum of products in another order. oneDNN runs a 1-output 3x3 convolution of one image
+        at about 1 GMAC/s on the CPU; this is about 10x faster (docs/sc_depth_model.md).
+        """
+        return _one_channel_conv3x3(self.pad(x), self.conv.weight, self.conv.bias)
+
+
+def _one_channel_conv3x3(xp: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """``F.conv2d(xp, weight, bias)`` for a (1, C, 3, 3) weight, as a (9 x C) product and shifted sums."""
+    b, c, hp, wp = xp.shape
+    h, w = hp - 2, wp - 2
+    taps = torch.matmul(weight[0].permute(1, 2, 0).reshape(9, c), xp.reshape(b, c, hp * wp)).view(b, 9, hp, wp)
+    out = taps[:, 0:1, 0:h, 0:w].clone() if bias is None else taps[:, 0:1, 0:h, 0:w] + bias.view(1, 1, 1, 1)
+    for k in range(1, 9):
+        dy, dx = divmod(k, 3)
+        out += taps[:, k:k + 1, dy:dy + h, dx:dx + w]
+    return out
+
+
+# Rows (or columns) of the 2x2 kernels that a 3x3 kernel becomes on a x2 nearest-upsampled input:
+# an even output row reads input rows (i-1, i) with kernel rows [k0, k1 + k2], an odd one rows
+# (i, i+1) with [k0 + k1, k2].
+_PHASE_ROWS = ((1.0, 0.0, 0.0), (0.0, 1.0, 1.0)), ((1.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
 
 class _ConvBlock(nn.Module):
     """``_Conv3x3`` followed by ELU (Monodepth2's ``ConvBlock``)."""
@@ -67,9 +94,51 @@ class _ConvBlock(nn.Module):
         super().__init__()
         self.conv = _Conv3x3(in_ch, out_ch)
         self.nonlin = nn.ELU(inplace=True)
+        self._phase_cache: tuple[Tensor, tuple, tuple[Tensor, Tensor]] | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return self.nonlin(self.conv(x))
+
+    def forward_upsampled(self, x: Tensor, skip: Tensor | None) -> Tensor:
+        """``forward(cat([nearest_x2(x), skip]))`` without building the upsampled tensor.
+
+        A 3x3 convolution of a x2 nearest-upsampled map is, at each of the four output phases
+        (row and column parity), a 2x2 convolution of the map itself (``_PHASE_ROWS``), and the
+        reflection padding of the upsampled map is the replicate padding of the map. So the
+        upsampled channels cost 16 instead of 36 multiply-accumulates per input pixel and output
+        channel, and neither the x4 larger tensor nor the concatenation is built. The skip
+        channels go through their part of the 3x3 kernel as before. Same sums of products in
+        another order: float32 within about 1e-6 of ``forward`` (tests/test_networks.py).
+        """
+        conv = self.conv.conv
+        ca = x.shape[1]
+        b, _, h, w = x.shape
+        o = conv.out_channels
+        phase_w, skip_w = self._split_weight(conv.weight, ca)
+        phases = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), phase_w)
+        if skip is None:
+            out = conv.bias.view(1, o, 1, 1).expand(b, o, 2 * h, 2 * w).contiguous()
+        else:
+            out = F.conv2d(F.pad(skip, (1, 1, 1, 1), mode="reflect"), skip_w, conv.bias)
+        grid = out.view(b, o, h, 2, w, 2)
+        for a in (0, 1):
+            for c in (0, 1):
+                k = 2 * a + c
+                grid[:, :, :, a, :, c] += phases[:, k * o:(k + 1) * o, a:a + h, c:c + w]
+        return self.nonlin(out)
+
+    def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor]:
+        """The four 2x2 kernels of the upsampled channels, (4 * out, ca, 2, 2), and the skip channels'
+        3x3 kernel, contiguous; cached until the weight changes (in place or replaced)."""
+        key = (weight.data_ptr(), weight._version, weight.device, weight.dtype, ca)
+        cache = self._phase_cache
+        if cache is None or cache[0] is not weight or cache[1] != key:  # the tensor, its storage, its version
+            with torch.inference_mode(False), torch.no_grad():
+                rows = torch.tensor(_PHASE_ROWS, dtype=weight.dtype, device=weight.device)  # (2, 2, 3)
+                k = torch.einsum("ary,ocyx,bsx->abocrs", rows, weight[:, :ca], rows)
+                phase = k.reshape(4 * weight.shape[0], ca, 2, 2).contiguous()
+                self._phase_cache = (weight, key, (phase, weight[:, ca:].contiguous()))
+        return self._phase_cache[2]
 
 
 class DepthDecoder(nn.Module):
@@ -88,6 +157,13 @@ class DepthDecoder(nn.Module):
         - Output: four disparities, finest first: (B, 1, H / 2^s, W / 2^s), s = 0..3; with
           ``finest_only=True`` the first alone, ``[(B, 1, H, W)]``: the three coarser heads are
           not computed (the release computes them in eval mode too and drops them).
+
+    Without autograd (``torch.no_grad``, ``inference_mode``), with nearest upsampling and
+    ``fast_eval`` true (the default), each upsample + concatenate + ConvBlock runs as
+    :meth:`_ConvBlock.forward_upsampled` and the disparity heads as one matrix product
+    (:meth:`_Conv3x3.forward_one_channel`): the same sums of products in another order, float32
+    within about 1e-6 of the release's operations. Those run whenever autograd is on (training),
+    and always with ``decoder.fast_eval = False`` (bit-identical to the release).
     """
 
     alpha = 10.0
@@ -102,6 +178,7 @@ class DepthDecoder(nn.Module):
         if upsample_mode not in ("nearest", "bilinear"):
             raise ValueError(f"upsample_mode must be 'nearest' or 'bilinear', got {upsample_mode!r}")
         self.upsample_mode = upsample_mode
+        self.fast_eval = True
         enc, dec = [int(c) for c in num_ch_enc], self.num_ch_dec
         blocks: list[nn.Module] = []
         for i in range(4, -1, -1):  # order = the release's OrderedDict order, hence its keys
@@ -112,17 +189,24 @@ class DepthDecoder(nn.Module):
 
     def forward(self, features: list[Tensor], finest_only: bool = False) -> list[Tensor]:
         x, disps = features[-1], []
+        fast = self.fast_eval and not torch.is_grad_enabled()  # the class doc
+        phases = fast and self.upsample_mode == "nearest"
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
-            if self.upsample_mode == "nearest":
-                x = F.interpolate(x, scale_factor=2, mode="nearest")
+            if phases:
+                x = self.decoder[2 * k + 1].forward_upsampled(x, features[i - 1] if i > 0 else None)
             else:
-                x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
-            if i > 0:
-                x = torch.cat([x, features[i - 1]], dim=1)
-            x = self.decoder[2 * k + 1](x)
+                if self.upsample_mode == "nearest":
+                    x = F.interpolate(x, scale_factor=2, mode="nearest")
+                else:
+                    x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+                if i > 0:
+                    x = torch.cat([x, features[i - 1]], dim=1)
+                x = self.decoder[2 * k + 1](x)
             if i in self.scales and (i == 0 or not finest_only):
-                disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
+                head = self.decoder[10 + i]
+                z = head.forward_one_channel(x) if fast else head(x)
+                disps.append(self.alpha * torch.sigmoid(z) + self.beta)
         return disps[::-1]
 
 

@@ -436,3 +436,13 @@ def test_bilinear_decoder_keeps_its_upsampling_and_runs_the_fast_heads():
         ref = dec(feats)
     for a, b in zip(fast, ref):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+
+
+def test_eval_decoder_of_a_network_built_under_inference_mode():
+    torch.manual_seed(10)
+    with torch.inference_mode():  # inference-tensor weights: no version counter to key a cache on
+        dec = DepthDecoder((64, 64, 128, 256, 512))
+        feats = _random_features(1, 64, 96, torch.float32, seed=11)
+        fast = dec(feats, finest_only=True)[0]
+        ref = _release_decoder(dec, feats)[0]
+    torch.testing.assert_close(fast, ref, rtol=0, atol=2e-5)

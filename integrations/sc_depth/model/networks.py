@@ -130,15 +130,20 @@ class _ConvBlock(nn.Module):
     def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor]:
         """The four 2x2 kernels of the upsampled channels, (4 * out, ca, 2, 2), and the skip channels'
         3x3 kernel, contiguous; cached until the weight changes (in place or replaced)."""
+        if weight.is_inference():  # made under inference_mode: no version counter, so no cache
+            return self._phase_kernels(weight, ca)
         key = (weight.data_ptr(), weight._version, weight.device, weight.dtype, ca)
         cache = self._phase_cache
         if cache is None or cache[0] is not weight or cache[1] != key:  # the tensor, its storage, its version
             with torch.inference_mode(False), torch.no_grad():
-                rows = torch.tensor(_PHASE_ROWS, dtype=weight.dtype, device=weight.device)  # (2, 2, 3)
-                k = torch.einsum("ary,ocyx,bsx->abocrs", rows, weight[:, :ca], rows)
-                phase = k.reshape(4 * weight.shape[0], ca, 2, 2).contiguous()
-                self._phase_cache = (weight, key, (phase, weight[:, ca:].contiguous()))
+                self._phase_cache = (weight, key, self._phase_kernels(weight, ca))
         return self._phase_cache[2]
+
+    @staticmethod
+    def _phase_kernels(weight: Tensor, ca: int) -> tuple[Tensor, Tensor]:
+        rows = torch.tensor(_PHASE_ROWS, dtype=weight.dtype, device=weight.device)  # (2, 2, 3)
+        k = torch.einsum("ary,ocyx,bsx->abocrs", rows, weight[:, :ca], rows)
+        return k.reshape(4 * weight.shape[0], ca, 2, 2).contiguous(), weight[:, ca:].contiguous()
 
 
 class DepthDecoder(nn.Module):

@@ -85,7 +85,7 @@ def forward_macs(net: nn.Module, *inputs: torch.Tensor) -> int:
 
     Counted at the operator level (``torch.utils.flop_counter``, flops / 2), so what runs is what
     is counted: without autograd the depth decoder's upsampled convolutions run as 2x2 phase
-    convolutions and its heads as matrix products (docs/sc_depth_model.md), not as the modules' 3x3s.
+    convolutions (docs/sc_depth_model.md), not as the modules' 3x3s.
     A first, uncounted call builds what the network caches (the decoder's phase kernels).
     """
     with torch.no_grad():

@@ -12,11 +12,11 @@ round-robin, so the noise of a shared machine hits every variant alike; medians 
 their ratio to dense, for the whole depth network and for its encoder alone (the decoder is not
 pruned, and costs about as much as the dense encoder). CUDA rows follow when a GPU is present (synchronised timing).
 The networks run the default eval path (``DepthDecoder`` with ``fast_eval``: upsampled convolutions
-by phases, heads as matrix products); one more line times the dense network with the release's
+as 2x2 phase convolutions); one more line times the dense network with the release's
 operations (``fast_eval = False``), the same weights, in the same rounds.
 
 On the CPU a last line bounds what the shrunk network can give with its decoder as it is: the
-convolutions' multiply-accumulates (counted with hooks), the ceiling (a 1024^3 float32 ``torch.mm``,
+convolutions' multiply-accumulates (counted per operator as they run), the ceiling (a 1024^3 float32 ``torch.mm``,
 timed in the same interleaved rounds as the networks), and dense / (the decoder's measured time + the shrunk encoder's
 convolutions at the ceiling, with nothing else in the encoder).
 

@@ -93,7 +93,7 @@ def test_forward_macs_counts_what_runs():
     conv = torch.nn.Conv2d(3, 8, 3, padding=1)
     assert bench.forward_macs(conv, torch.rand(2, 3, 10, 12)) == 2 * 10 * 12 * 8 * 3 * 9
     # the depth net without autograd: the encoder's convolutions as they are, the decoder's upsampled
-    # convolutions as four 2x2 phases on the (h+1) x (w+1) replicate-padded map, the head as a 9 x 16 product
+    # convolutions as four 2x2 phases on the (h+1) x (w+1) replicate-padded map
     # (a first call builds the phase kernels; forward_macs does not count it)
     from integrations.sc_depth.model.networks import DispResNet
 
@@ -109,5 +109,5 @@ def test_forward_macs_counts_what_runs():
         if i > 0:
             dec += 9 * enc_ch[i - 1] * dec_ch[i] * 4 * h * w  # the skip channels, 3x3
         cin = dec_ch[i]
-    dec += 9 * 16 * (H + 2) * (W + 2)  # the finest head: the product runs over the padded map
+    dec += 9 * 16 * H * W  # the finest head
     assert bench.forward_macs(net, torch.rand(1, 3, H, W)) == enc + dec

@@ -213,10 +213,8 @@ def test_eval_skips_the_coarse_heads_and_keeps_the_finest_disparity():
     net = DispResNet(18).eval()
     x = torch.rand(2, 3, 64, 96)
     calls = []
-    for s in range(4):  # a head runs as a module call, or as forward_one_channel without autograd
-        head = net.decoder.decoder[10 + s]
-        head.register_forward_hook(lambda m, i, o, s=s: calls.append(s))
-        head.forward_one_channel = lambda x, f=head.forward_one_channel, s=s: (calls.append(s), f(x))[1]
+    for s in range(4):
+        net.decoder.decoder[10 + s].register_forward_hook(lambda m, i, o, s=s: calls.append(s))
     with torch.no_grad():
         features = net.encoder(normalize_image(x))
         every = net.decoder(features)
@@ -332,7 +330,7 @@ def test_eval_depth_equals_the_network_with_atens_maxpool():
         assert torch.equal(fast, net(x)[0])
 
 
-# ---------------------------------------------------------------- eval-path decoder (phases, heads)
+# ---------------------------------------------------------------- eval-path decoder (phase convolutions)
 
 def _release_decoder(dec, features):
     """The release's DepthDecoder forward: upsample, concatenate, convolve; all four heads."""
@@ -406,16 +404,6 @@ def test_eval_decoder_follows_weight_changes():
         torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=1e-12)
 
 
-def test_one_channel_head_matches_conv2d():
-    from integrations.sc_depth.model.networks import _one_channel_conv3x3
-
-    g = torch.Generator().manual_seed(5)
-    xp = torch.randn(3, 16, 9, 13, generator=g, dtype=torch.float64)
-    w, b = torch.randn(1, 16, 3, 3, generator=g, dtype=torch.float64), torch.randn(1, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(_one_channel_conv3x3(xp, w, b), F.conv2d(xp, w, b), rtol=0, atol=1e-12)
-    torch.testing.assert_close(_one_channel_conv3x3(xp, w, None), F.conv2d(xp, w), rtol=0, atol=1e-12)
-
-
 def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
     torch.manual_seed(6)
     dec = DepthDecoder((64, 64, 128, 256, 512))
@@ -426,7 +414,7 @@ def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
     assert all(torch.equal(a, b) for a, b in zip(out, _release_decoder(dec, feats)))
 
 
-def test_bilinear_decoder_keeps_its_upsampling_and_runs_the_fast_heads():
+def test_bilinear_decoder_keeps_the_release_operations():
     torch.manual_seed(8)
     dec = DepthDecoder((64, 64, 128, 256, 512), upsample_mode="bilinear").double()
     feats = _random_features(1, 64, 96, torch.float64, seed=9)
@@ -434,8 +422,7 @@ def test_bilinear_decoder_keeps_its_upsampling_and_runs_the_fast_heads():
         fast = dec(feats)
         dec.fast_eval = False
         ref = dec(feats)
-    for a, b in zip(fast, ref):
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    assert all(torch.equal(a, b) for a, b in zip(fast, ref))
 
 
 def test_eval_decoder_of_a_network_built_under_inference_mode():
@@ -446,3 +433,44 @@ def test_eval_decoder_of_a_network_built_under_inference_mode():
         fast = dec(feats, finest_only=True)[0]
         ref = _release_decoder(dec, feats)[0]
     torch.testing.assert_close(fast, ref, rtol=0, atol=2e-5)
+
+
+def test_eval_decoder_after_fused_adam_steps_and_data_edits():
+    # a fused Adam step and an edit through .data change the values without raising the version counter
+    torch.manual_seed(12)
+    dec = DepthDecoder((64, 64, 128, 256, 512))
+    feats = _random_features(1, 64, 96, torch.float32, seed=13)
+    opt = torch.optim.Adam(dec.parameters(), lr=1e-3, fused=True)
+    for _ in range(2):
+        with torch.no_grad():
+            fast = dec(feats, finest_only=True)[0]
+            torch.testing.assert_close(fast, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+        opt.zero_grad()
+        (dec(feats)[0] - 3).pow(2).mean().backward()
+        opt.step()
+    with torch.no_grad():
+        before = dec(feats, finest_only=True)[0]
+        for block in dec.decoder[1:10:2]:
+            block.conv.conv.weight.data.mul_(0.5)
+        after = dec(feats, finest_only=True)[0]
+        assert not torch.allclose(before, after)
+        torch.testing.assert_close(after, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+
+
+def test_eval_decoder_survives_deepcopy_after_a_step_and_autocast():
+    import copy
+
+    torch.manual_seed(14)
+    dec = DepthDecoder((64, 64, 128, 256, 512))
+    feats = _random_features(1, 64, 64, torch.float32, seed=15)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        dec(feats, finest_only=True)  # the cache must not keep bfloat16 kernels for float32 weights
+    with torch.no_grad():
+        fast = dec(feats, finest_only=True)[0]
+    torch.testing.assert_close(fast, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+    opt = torch.optim.SGD(dec.parameters(), lr=0.1)
+    dec(feats)[0].mean().backward()
+    opt.step()
+    twin = copy.deepcopy(dec)  # raised when a cached kernel was a no-grad view of a weight stepped in place
+    with torch.no_grad():
+        torch.testing.assert_close(twin(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)

@@ -59,27 +59,6 @@ class _Conv3x3(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.conv(self.pad(x))
 
-    def forward_one_channel(self, x: Tensor) -> Tensor:
-        """``forward`` of a 1-output convolution (a disparity head) as one matrix product and nine shifted sums.
-
-        ``T = W (9 x C) @ x_padded (C x HW)``, then ``out = b + sum_k T[k]`` shifted by tap k: the
-        same sum of products in another order. oneDNN runs a 1-output 3x3 convolution of one image
-        at about 1 GMAC/s on the CPU; this is about 10x faster (docs/sc_depth_model.md).
-        """
-        return _one_channel_conv3x3(self.pad(x), self.conv.weight, self.conv.bias)
-
-
-def _one_channel_conv3x3(xp: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-    """``F.conv2d(xp, weight, bias)`` for a (1, C, 3, 3) weight, as a (9 x C) product and shifted sums."""
-    b, c, hp, wp = xp.shape
-    h, w = hp - 2, wp - 2
-    taps = torch.matmul(weight[0].permute(1, 2, 0).reshape(9, c), xp.reshape(b, c, hp * wp)).view(b, 9, hp, wp)
-    out = taps[:, 0:1, 0:h, 0:w].clone() if bias is None else taps[:, 0:1, 0:h, 0:w] + bias.view(1, 1, 1, 1)
-    for k in range(1, 9):
-        dy, dx = divmod(k, 3)
-        out += taps[:, k:k + 1, dy:dy + h, dx:dx + w]
-    return out
-
 
 # Rows (or columns) of the 2x2 kernels that a 3x3 kernel becomes on a x2 nearest-upsampled input:
 # an even output row reads input rows (i-1, i) with kernel rows [k0, k1 + k2], an odd one rows
@@ -94,7 +73,7 @@ class _ConvBlock(nn.Module):
         super().__init__()
         self.conv = _Conv3x3(in_ch, out_ch)
         self.nonlin = nn.ELU(inplace=True)
-        self._phase_cache: tuple[Tensor, tuple, tuple[Tensor, Tensor]] | None = None
+        self._phase_cache: tuple[Tensor, int, tuple[Tensor, Tensor | None]] | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return self.nonlin(self.conv(x))
@@ -105,10 +84,11 @@ class _ConvBlock(nn.Module):
         A 3x3 convolution of a x2 nearest-upsampled map is, at each of the four output phases
         (row and column parity), a 2x2 convolution of the map itself (``_PHASE_ROWS``), and the
         reflection padding of the upsampled map is the replicate padding of the map. So the
-        upsampled channels cost 16 instead of 36 multiply-accumulates per input pixel and output
-        channel, and neither the x4 larger tensor nor the concatenation is built. The skip
-        channels go through their part of the 3x3 kernel as before. Same sums of products in
-        another order: float32 within about 1e-6 of ``forward`` (tests/test_networks.py).
+        upsampled channels cost 16 multiply-accumulates per pixel of the (h+1) x (w+1) padded map
+        and output channel, instead of 36 per input pixel, and the concatenation is not built.
+        The skip channels go through their part of the 3x3 kernel as before. Same sums of products
+        in another order: float rounding (relative ~1e-7 in float32, 1e-12 absolute in float64 in
+        tests/test_networks.py).
         """
         conv = self.conv.conv
         ca = x.shape[1]
@@ -127,23 +107,27 @@ class _ConvBlock(nn.Module):
                 grid[:, :, :, a, :, c] += phases[:, k * o:(k + 1) * o, a:a + h, c:c + w]
         return self.nonlin(out)
 
-    def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor]:
+    def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor | None]:
         """The four 2x2 kernels of the upsampled channels, (4 * out, ca, 2, 2), and the skip channels'
-        3x3 kernel, contiguous; cached until the weight changes (in place or replaced)."""
-        if weight.is_inference():  # made under inference_mode: no version counter, so no cache
-            return self._phase_kernels(weight, ca)
-        key = (weight.data_ptr(), weight._version, weight.device, weight.dtype, ca)
-        cache = self._phase_cache
-        if cache is None or cache[0] is not weight or cache[1] != key:  # the tensor, its storage, its version
-            with torch.inference_mode(False), torch.no_grad():
-                self._phase_cache = (weight, key, self._phase_kernels(weight, ca))
-        return self._phase_cache[2]
+        3x3 kernel (None without skip channels); cached while the weight holds the same values.
 
-    @staticmethod
-    def _phase_kernels(weight: Tensor, ca: int) -> tuple[Tensor, Tensor]:
-        rows = torch.tensor(_PHASE_ROWS, dtype=weight.dtype, device=weight.device)  # (2, 2, 3)
-        k = torch.einsum("ary,ocyx,bsx->abocrs", rows, weight[:, :ca], rows)
-        return k.reshape(4 * weight.shape[0], ca, 2, 2).contiguous(), weight[:, ca:].contiguous()
+        The cache keeps a copy of the weight and compares it with ``torch.equal`` on every call: a
+        fused optimiser step or an edit through ``weight.data`` changes the values without raising
+        the tensor's version counter, so no cheaper key would be safe.
+        """
+        cache = self._phase_cache
+        fresh = (cache is not None and cache[0].shape == weight.shape and cache[0].dtype == weight.dtype
+                 and cache[0].device == weight.device and cache[1] == ca and torch.equal(cache[0], weight))
+        if not fresh:
+            with torch.inference_mode(False), torch.no_grad(), torch.autocast(weight.device.type, enabled=False):
+                w = weight.detach().clone()
+                rows = torch.tensor(_PHASE_ROWS, dtype=w.dtype, device=w.device)  # (2, 2, 3)
+                k = torch.einsum("ary,ocyx,bsx->abocrs", rows, w[:, :ca], rows)
+                phase = k.reshape(4 * w.shape[0], ca, 2, 2).contiguous()
+                skip = w[:, ca:].clone() if ca < w.shape[1] else None
+            self._phase_cache = (w, ca, (phase, skip))
+            cache = self._phase_cache
+        return cache[2]
 
 
 class DepthDecoder(nn.Module):
@@ -163,12 +147,13 @@ class DepthDecoder(nn.Module):
           ``finest_only=True`` the first alone, ``[(B, 1, H, W)]``: the three coarser heads are
           not computed (the release computes them in eval mode too and drops them).
 
-    Without autograd (``torch.no_grad``, ``inference_mode``), with nearest upsampling and
-    ``fast_eval`` true (the default), each upsample + concatenate + ConvBlock runs as
-    :meth:`_ConvBlock.forward_upsampled` and the disparity heads as one matrix product
-    (:meth:`_Conv3x3.forward_one_channel`): the same sums of products in another order, float32
-    within about 1e-6 of the release's operations. Those run whenever autograd is on (training),
-    and always with ``decoder.fast_eval = False`` (bit-identical to the release).
+    Without autograd (``torch.is_grad_enabled()`` false: ``torch.no_grad``, ``inference_mode``;
+    whatever ``module.training`` says), with nearest upsampling and ``fast_eval`` true (the
+    default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`:
+    the same sums of products in another order, so the results differ from the release's
+    operations by float rounding only. With autograd on (training), and always with
+    ``decoder.fast_eval = False``, the release's operations run, bit-identical to it. Forward
+    hooks on those blocks do not fire on the eval path (their modules are not called).
     """
 
     alpha = 10.0
@@ -194,8 +179,7 @@ class DepthDecoder(nn.Module):
 
     def forward(self, features: list[Tensor], finest_only: bool = False) -> list[Tensor]:
         x, disps = features[-1], []
-        fast = self.fast_eval and not torch.is_grad_enabled()  # the class doc
-        phases = fast and self.upsample_mode == "nearest"
+        phases = self.fast_eval and self.upsample_mode == "nearest" and not torch.is_grad_enabled()  # class doc
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
             if phases:
@@ -209,9 +193,7 @@ class DepthDecoder(nn.Module):
                     x = torch.cat([x, features[i - 1]], dim=1)
                 x = self.decoder[2 * k + 1](x)
             if i in self.scales and (i == 0 or not finest_only):
-                head = self.decoder[10 + i]
-                z = head.forward_one_channel(x) if fast else head(x)
-                disps.append(self.alpha * torch.sigmoid(z) + self.beta)
+                disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
         return disps[::-1]
 
 

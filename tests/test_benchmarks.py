@@ -93,7 +93,7 @@ def test_forward_macs_counts_what_runs():
     conv = torch.nn.Conv2d(3, 8, 3, padding=1)
     assert bench.forward_macs(conv, torch.rand(2, 3, 10, 12)) == 2 * 10 * 12 * 8 * 3 * 9
     # the depth net without autograd: the encoder's convolutions as they are, the decoder's upsampled
-    # convolutions as four 2x2 phases on the (h+1) x (w+1) replicate-padded map
+    # convolutions as four 2x2 phases on the (h+1) x (w+1) replicate-padded map (maps of phase_min_pixels or more)
     # (a first call builds the phase kernels; forward_macs does not count it)
     from integrations.sc_depth.model.networks import DispResNet
 
@@ -105,7 +105,10 @@ def test_forward_macs_counts_what_runs():
     for i in range(4, -1, -1):
         h, w = H // 2 ** (i + 1), W // 2 ** (i + 1)  # the level's input size; it outputs 2h x 2w
         dec += 9 * cin * dec_ch[i] * h * w  # upconv (i, 0)
-        dec += 4 * dec_ch[i] * dec_ch[i] * 4 * (h + 1) * (w + 1)  # the upsampled channels, by phases
+        if h * w >= net.decoder.phase_min_pixels:  # the upsampled channels, by phases
+            dec += 4 * dec_ch[i] * dec_ch[i] * 4 * (h + 1) * (w + 1)
+        else:  # a coarse map: the release's 3x3 on the upsampled map
+            dec += 9 * dec_ch[i] * dec_ch[i] * 4 * h * w
         if i > 0:
             dec += 9 * enc_ch[i - 1] * dec_ch[i] * 4 * h * w  # the skip channels, 3x3
         cin = dec_ch[i]

@@ -359,6 +359,7 @@ def _random_features(b, h, w, dtype, seed=0):
 def test_eval_decoder_equals_the_release_operations_in_float64(size):
     torch.manual_seed(1)
     dec = DepthDecoder((64, 64, 128, 256, 512)).double()
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     with torch.no_grad():
         for m in dec.modules():  # biases away from zero, so a misplaced bias or phase shows
             if isinstance(m, torch.nn.Conv2d):
@@ -374,6 +375,7 @@ def test_eval_decoder_equals_the_release_operations_in_float64(size):
 def test_eval_decoder_float32_is_within_rounding_and_training_runs_the_release_operations():
     torch.manual_seed(2)
     dec = DepthDecoder((64, 64, 128, 256, 512))
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     feats = _random_features(1, 64, 224, torch.float32, seed=3)
     with torch.no_grad():
         fast = dec(feats, finest_only=True)[0]
@@ -386,6 +388,7 @@ def test_eval_decoder_float32_is_within_rounding_and_training_runs_the_release_o
 def test_eval_decoder_follows_weight_changes():
     torch.manual_seed(4)
     dec = DepthDecoder((64, 64, 128, 256, 512)).double()
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     feats = _random_features(1, 64, 96, torch.float64)
     with torch.no_grad():
         before = dec(feats, finest_only=True)[0]
@@ -407,6 +410,7 @@ def test_eval_decoder_follows_weight_changes():
 def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
     torch.manual_seed(6)
     dec = DepthDecoder((64, 64, 128, 256, 512))
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     feats = _random_features(1, 64, 96, torch.float32, seed=7)
     dec.fast_eval = False
     with torch.no_grad():
@@ -429,6 +433,7 @@ def test_eval_decoder_of_a_network_built_under_inference_mode():
     torch.manual_seed(10)
     with torch.inference_mode():  # inference-tensor weights: no version counter to key a cache on
         dec = DepthDecoder((64, 64, 128, 256, 512))
+        dec.phase_min_pixels = 0  # every level by phases, however small its map
         feats = _random_features(1, 64, 96, torch.float32, seed=11)
         fast = dec(feats, finest_only=True)[0]
         ref = _release_decoder(dec, feats)[0]
@@ -439,6 +444,7 @@ def test_eval_decoder_after_fused_adam_steps_and_data_edits():
     # a fused Adam step and an edit through .data change the values without raising the version counter
     torch.manual_seed(12)
     dec = DepthDecoder((64, 64, 128, 256, 512))
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     feats = _random_features(1, 64, 96, torch.float32, seed=13)
     opt = torch.optim.Adam(dec.parameters(), lr=1e-3, fused=True)
     for _ in range(2):
@@ -462,6 +468,7 @@ def test_eval_decoder_survives_deepcopy_after_a_step_and_autocast():
 
     torch.manual_seed(14)
     dec = DepthDecoder((64, 64, 128, 256, 512))
+    dec.phase_min_pixels = 0  # every level by phases, however small its map
     feats = _random_features(1, 64, 64, torch.float32, seed=15)
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         dec(feats, finest_only=True)  # the cache must not keep bfloat16 kernels for float32 weights
@@ -474,3 +481,14 @@ def test_eval_decoder_survives_deepcopy_after_a_step_and_autocast():
     twin = copy.deepcopy(dec)  # raised when a cached kernel was a no-grad view of a weight stepped in place
     with torch.no_grad():
         torch.testing.assert_close(twin(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+
+
+def test_eval_decoder_takes_the_phases_only_on_maps_of_phase_min_pixels_or_more():
+    dec = DepthDecoder((64, 64, 128, 256, 512))
+    seen = []
+    for block in dec.decoder[1:10:2]:
+        block.forward_upsampled = lambda x, skip, f=block.forward_upsampled: (seen.append(x.shape[-2] * x.shape[-1]), f(x, skip))[1]
+    with torch.no_grad():
+        dec(_random_features(1, 64, 224, torch.float32))
+    assert seen == [16 * 56, 32 * 112]  # 2x7, 4x14 and 8x28 maps run the release's operations
+    assert all(p >= DepthDecoder.phase_min_pixels for p in seen)

@@ -158,6 +158,9 @@ class DepthDecoder(nn.Module):
 
     alpha = 10.0
     beta = 0.01
+    phase_min_pixels = 512
+    """Smallest map (h * w, before upsampling) whose upconv takes the eval path's phase convolutions:
+    on the coarse maps the weight comparison of the cache costs more than the phases save."""
     num_ch_dec = (16, 32, 64, 128, 256)
     scales = (0, 1, 2, 3)
 
@@ -182,7 +185,7 @@ class DepthDecoder(nn.Module):
         phases = self.fast_eval and self.upsample_mode == "nearest" and not torch.is_grad_enabled()  # class doc
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
-            if phases:
+            if phases and x.shape[-2] * x.shape[-1] >= self.phase_min_pixels:
                 x = self.decoder[2 * k + 1].forward_upsampled(x, features[i - 1] if i > 0 else None)
             else:
                 if self.upsample_mode == "nearest":

@@ -349,6 +349,19 @@ def _release_decoder(dec, features):
     return disps[::-1]
 
 
+def _phase_decoder(dtype=torch.float32, **kwargs):
+    """A DepthDecoder whose eval path takes the phases at every level, however small the map."""
+    dec = DepthDecoder((64, 64, 128, 256, 512), **kwargs).to(dtype)
+    dec.phase_min_pixels = 0
+    return dec
+
+
+def _assert_eval_is_release(dec, feats, atol):
+    """The eval path's finest disparity against the release's operations (no autograd)."""
+    with torch.no_grad():
+        torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=atol)
+
+
 def _random_features(b, h, w, dtype, seed=0):
     g = torch.Generator().manual_seed(seed)
     chans = (64, 64, 128, 256, 512)
@@ -358,8 +371,7 @@ def _random_features(b, h, w, dtype, seed=0):
 @pytest.mark.parametrize("size", [(64, 64), (64, 224), (96, 160)])
 def test_eval_decoder_equals_the_release_operations_in_float64(size):
     torch.manual_seed(1)
-    dec = DepthDecoder((64, 64, 128, 256, 512)).double()
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder(torch.float64)
     with torch.no_grad():
         for m in dec.modules():  # biases away from zero, so a misplaced bias or phase shows
             if isinstance(m, torch.nn.Conv2d):
@@ -374,8 +386,7 @@ def test_eval_decoder_equals_the_release_operations_in_float64(size):
 
 def test_eval_decoder_float32_is_within_rounding_and_training_runs_the_release_operations():
     torch.manual_seed(2)
-    dec = DepthDecoder((64, 64, 128, 256, 512))
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder()
     feats = _random_features(1, 64, 224, torch.float32, seed=3)
     with torch.no_grad():
         fast = dec(feats, finest_only=True)[0]
@@ -387,8 +398,7 @@ def test_eval_decoder_float32_is_within_rounding_and_training_runs_the_release_o
 
 def test_eval_decoder_follows_weight_changes():
     torch.manual_seed(4)
-    dec = DepthDecoder((64, 64, 128, 256, 512)).double()
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder(torch.float64)
     feats = _random_features(1, 64, 96, torch.float64)
     with torch.no_grad():
         before = dec(feats, finest_only=True)[0]
@@ -396,21 +406,19 @@ def test_eval_decoder_follows_weight_changes():
             if isinstance(m, torch.nn.Conv2d):
                 m.weight.mul_(-1.5)
         after = dec(feats, finest_only=True)[0]
-        ref = _release_decoder(dec, feats)[0]
         assert not torch.allclose(before, after)
-        torch.testing.assert_close(after, ref, rtol=0, atol=1e-12)
+        _assert_eval_is_release(dec, feats, 1e-12)
         for block in dec.decoder[1:10:2]:  # a new parameter object; then a swapped storage
             block.conv.conv.weight = torch.nn.Parameter(torch.randn_like(block.conv.conv.weight))
-        torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=1e-12)
+        _assert_eval_is_release(dec, feats, 1e-12)
         for block in dec.decoder[1:10:2]:
             block.conv.conv.weight.data = torch.randn_like(block.conv.conv.weight)
-        torch.testing.assert_close(dec(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=1e-12)
+        _assert_eval_is_release(dec, feats, 1e-12)
 
 
 def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
     torch.manual_seed(6)
-    dec = DepthDecoder((64, 64, 128, 256, 512))
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder()  # phases everywhere if fast_eval were ignored
     feats = _random_features(1, 64, 96, torch.float32, seed=7)
     dec.fast_eval = False
     with torch.no_grad():
@@ -420,7 +428,7 @@ def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
 
 def test_bilinear_decoder_keeps_the_release_operations():
     torch.manual_seed(8)
-    dec = DepthDecoder((64, 64, 128, 256, 512), upsample_mode="bilinear").double()
+    dec = _phase_decoder(torch.float64, upsample_mode="bilinear")
     feats = _random_features(1, 64, 96, torch.float64, seed=9)
     with torch.no_grad():
         fast = dec(feats)
@@ -431,26 +439,20 @@ def test_bilinear_decoder_keeps_the_release_operations():
 
 def test_eval_decoder_of_a_network_built_under_inference_mode():
     torch.manual_seed(10)
-    with torch.inference_mode():  # inference-tensor weights: no version counter to key a cache on
-        dec = DepthDecoder((64, 64, 128, 256, 512))
-        dec.phase_min_pixels = 0  # every level by phases, however small its map
+    with torch.inference_mode():  # inference-tensor weights, cached through a copy made outside that mode
+        dec = _phase_decoder()
         feats = _random_features(1, 64, 96, torch.float32, seed=11)
-        fast = dec(feats, finest_only=True)[0]
-        ref = _release_decoder(dec, feats)[0]
-    torch.testing.assert_close(fast, ref, rtol=0, atol=2e-5)
+        _assert_eval_is_release(dec, feats, 2e-5)
 
 
 def test_eval_decoder_after_fused_adam_steps_and_data_edits():
     # a fused Adam step and an edit through .data change the values without raising the version counter
     torch.manual_seed(12)
-    dec = DepthDecoder((64, 64, 128, 256, 512))
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder()
     feats = _random_features(1, 64, 96, torch.float32, seed=13)
     opt = torch.optim.Adam(dec.parameters(), lr=1e-3, fused=True)
     for _ in range(2):
-        with torch.no_grad():
-            fast = dec(feats, finest_only=True)[0]
-            torch.testing.assert_close(fast, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+        _assert_eval_is_release(dec, feats, 2e-5)
         opt.zero_grad()
         (dec(feats)[0] - 3).pow(2).mean().backward()
         opt.step()
@@ -459,28 +461,24 @@ def test_eval_decoder_after_fused_adam_steps_and_data_edits():
         for block in dec.decoder[1:10:2]:
             block.conv.conv.weight.data.mul_(0.5)
         after = dec(feats, finest_only=True)[0]
-        assert not torch.allclose(before, after)
-        torch.testing.assert_close(after, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+    assert not torch.allclose(before, after)
+    _assert_eval_is_release(dec, feats, 2e-5)
 
 
 def test_eval_decoder_survives_deepcopy_after_a_step_and_autocast():
     import copy
 
     torch.manual_seed(14)
-    dec = DepthDecoder((64, 64, 128, 256, 512))
-    dec.phase_min_pixels = 0  # every level by phases, however small its map
+    dec = _phase_decoder()
     feats = _random_features(1, 64, 64, torch.float32, seed=15)
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         dec(feats, finest_only=True)  # the cache must not keep bfloat16 kernels for float32 weights
-    with torch.no_grad():
-        fast = dec(feats, finest_only=True)[0]
-    torch.testing.assert_close(fast, _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+    _assert_eval_is_release(dec, feats, 2e-5)
     opt = torch.optim.SGD(dec.parameters(), lr=0.1)
     dec(feats)[0].mean().backward()
     opt.step()
     twin = copy.deepcopy(dec)  # raised when a cached kernel was a no-grad view of a weight stepped in place
-    with torch.no_grad():
-        torch.testing.assert_close(twin(feats, finest_only=True)[0], _release_decoder(dec, feats)[0], rtol=0, atol=2e-5)
+    _assert_eval_is_release(twin, feats, 2e-5)
 
 
 def test_eval_decoder_takes_the_phases_only_on_maps_of_phase_min_pixels_or_more():

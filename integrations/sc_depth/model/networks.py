@@ -73,7 +73,7 @@ class _ConvBlock(nn.Module):
         super().__init__()
         self.conv = _Conv3x3(in_ch, out_ch)
         self.nonlin = nn.ELU(inplace=True)
-        self._phase_cache: tuple[Tensor, int, tuple[Tensor, Tensor | None]] | None = None
+        self._phase_cache: tuple[Tensor, Tensor, Tensor | None] | None = None  # weight copy, phases, skip
 
     def forward(self, x: Tensor) -> Tensor:
         return self.nonlin(self.conv(x))
@@ -91,8 +91,7 @@ class _ConvBlock(nn.Module):
         tests/test_networks.py).
         """
         conv = self.conv.conv
-        ca = x.shape[1]
-        b, _, h, w = x.shape
+        b, ca, h, w = x.shape
         o = conv.out_channels
         phase_w, skip_w = self._split_weight(conv.weight, ca)
         phases = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), phase_w)
@@ -116,8 +115,9 @@ class _ConvBlock(nn.Module):
         the tensor's version counter, so no cheaper key would be safe.
         """
         cache = self._phase_cache
-        fresh = (cache is not None and cache[0].shape == weight.shape and cache[0].dtype == weight.dtype
-                 and cache[0].device == weight.device and cache[1] == ca and torch.equal(cache[0], weight))
+        fresh = (cache is not None and cache[1].shape[1] == ca and cache[0].shape == weight.shape
+                 and cache[0].dtype == weight.dtype and cache[0].device == weight.device
+                 and torch.equal(cache[0], weight))
         if not fresh:
             with torch.inference_mode(False), torch.no_grad(), torch.autocast(weight.device.type, enabled=False):
                 w = weight.detach().clone()
@@ -125,9 +125,8 @@ class _ConvBlock(nn.Module):
                 k = torch.einsum("ary,ocyx,bsx->abocrs", rows, w[:, :ca], rows)
                 phase = k.reshape(4 * w.shape[0], ca, 2, 2).contiguous()
                 skip = w[:, ca:].clone() if ca < w.shape[1] else None
-            self._phase_cache = (w, ca, (phase, skip))
-            cache = self._phase_cache
-        return cache[2]
+            self._phase_cache = cache = (w, phase, skip)
+        return cache[1], cache[2]
 
 
 class DepthDecoder(nn.Module):
@@ -180,21 +179,22 @@ class DepthDecoder(nn.Module):
         blocks += [_Conv3x3(dec[s], 1) for s in self.scales]  # ("dispconv", s)
         self.decoder = nn.ModuleList(blocks)
 
+    def _upsample(self, x: Tensor) -> Tensor:
+        if self.upsample_mode == "nearest":
+            return F.interpolate(x, scale_factor=2, mode="nearest")
+        return F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+
     def forward(self, features: list[Tensor], finest_only: bool = False) -> list[Tensor]:
         x, disps = features[-1], []
         phases = self.fast_eval and self.upsample_mode == "nearest" and not torch.is_grad_enabled()  # class doc
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
+            skip = features[i - 1] if i > 0 else None
             if phases and x.shape[-2] * x.shape[-1] >= self.phase_min_pixels:
-                x = self.decoder[2 * k + 1].forward_upsampled(x, features[i - 1] if i > 0 else None)
+                x = self.decoder[2 * k + 1].forward_upsampled(x, skip)
             else:
-                if self.upsample_mode == "nearest":
-                    x = F.interpolate(x, scale_factor=2, mode="nearest")
-                else:
-                    x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
-                if i > 0:
-                    x = torch.cat([x, features[i - 1]], dim=1)
-                x = self.decoder[2 * k + 1](x)
+                x = self._upsample(x)
+                x = self.decoder[2 * k + 1](x if skip is None else torch.cat([x, skip], dim=1))
             if i in self.scales and (i == 0 or not finest_only):
                 disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
         return disps[::-1]

@@ -21,6 +21,9 @@ timed in the same interleaved rounds as the networks), and dense / (the decoder'
 convolutions at the ceiling, with nothing else in the encoder).
 
     OMP_NUM_THREADS=2 python benchmarks/prune_speed.py --size 128x416 --batch-size 1 --repeats 20
+
+``--onednn`` adds dense and filter shrunk with oneDNN's kernel forced on the encoders' 3x3
+convolutions (BENCHMARKS.md: what PyTorch's kernel choice does to the ratio at small sizes).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ import sys
 import time
 
 import torch
+from torch import nn
 
 from integrations.args import size_arg
 from integrations.sc_depth.model.networks import DispResNet
@@ -60,6 +64,20 @@ def variants(sparsity: float, seed: int = 0) -> dict[str, DispResNet]:
     return {k: v.eval() for k, v in out.items()}
 
 
+def with_onednn(net: DispResNet) -> DispResNet:
+    """A copy of ``net`` whose encoder 3x3 convolutions always run oneDNN's kernel.
+
+    At batch 1 PyTorch sends a 3x3 convolution with at most 20,480 input elements to its im2col +
+    GEMM kernel instead; on small maps (``layer4`` at 64x224) that kernel is about 2x slower.
+    """
+    net = copy.deepcopy(net)
+    for m in net.encoder.modules():
+        if isinstance(m, nn.Conv2d) and m.kernel_size == (3, 3):
+            m.forward = lambda x, m=m: torch.mkldnn_convolution(
+                x, m.weight, m.bias, list(m.padding), list(m.stride), list(m.dilation), m.groups)
+    return net
+
+
 def time_all(calls: dict[str, object], cuda: bool, repeats: int, warmup: int = 3) -> dict[str, float]:
     """Median ms of each call; repeats interleaved round-robin."""
     sync = torch.cuda.synchronize if cuda else (lambda: None)
@@ -76,7 +94,7 @@ def time_all(calls: dict[str, object], cuda: bool, repeats: int, warmup: int = 3
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: int) -> None:
+def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: int, onednn: bool = False) -> None:
     """The table: whole depth network and its encoder alone (the pruned part), ms and dense / variant."""
     nets = {k: v.to(device) for k, v in nets.items()}
     x = x.to(device)
@@ -90,6 +108,10 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
     release = copy.deepcopy(nets["dense"])  # the same weights, the release's decoder operations (fast_eval off)
     release.decoder.fast_eval = False
     calls["dense, release ops"] = lambda: release(x)
+    if onednn:
+        forced = {k: with_onednn(nets[k]) for k in ("dense", "filter shrunk")}
+        for k, n in forced.items():
+            calls[k + ", oneDNN"] = lambda n=n: n(x)
     if device == "cpu":  # the arithmetic ceiling, timed in the same rounds as the networks (same noise)
         a, b = torch.randn(GEMM_N, GEMM_N), torch.randn(GEMM_N, GEMM_N)
         calls["torch.mm"] = lambda: torch.mm(a, b)
@@ -104,6 +126,10 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
               f"{ms['dense (encoder)'] / ms[e]:.2f}x |")
     print(f"the dense network with the release's decoder operations (decoder.fast_eval = False): "
           f"{ms['dense, release ops']:.1f} ms; the default eval path is {ms['dense, release ops'] / ms['dense']:.2f}x faster")
+    if onednn:
+        d, f = ms["dense, oneDNN"], ms["filter shrunk, oneDNN"]
+        print(f"oneDNN forced on the encoders' 3x3 convolutions: dense {d:.1f} ms, filter shrunk {f:.1f} ms, "
+              f"dense / filter shrunk {d / f:.2f}x (default kernels: {ms['dense'] / ms['filter shrunk']:.2f}x)")
     if device == "cpu":
         bound(nets, x, ms)
 
@@ -127,13 +153,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=1)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--sparsity", type=float, default=0.556)
+    p.add_argument("--onednn", action="store_true",
+                   help="CPU: also time dense and filter shrunk with oneDNN forced on the encoders' 3x3 convolutions")
     a = p.parse_args(argv)
     print(f"torch {torch.__version__}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch threads {torch.get_num_threads()} (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
           f"sparsity {a.sparsity}")
     nets = variants(a.sparsity)
     x = torch.rand(a.batch_size, 3, *a.size, generator=torch.Generator().manual_seed(0))
-    report("cpu", nets, x, a.repeats)
+    report("cpu", nets, x, a.repeats, onednn=a.onednn and torch.backends.mkldnn.is_available())
     if torch.cuda.is_available():
         report("cuda", nets, x, a.repeats)
     return 0

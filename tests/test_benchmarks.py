@@ -51,9 +51,17 @@ def test_train_step_benchmark_variants(capsys):
 
 
 def test_prune_speed_benchmark(capsys):
-    out = _run("prune_speed", ["--size", "64x64", "--repeats", "1"], capsys)
+    out = _run("prune_speed", ["--size", "64x64", "--repeats", "1", "--onednn"], capsys)
     assert "filter shrunk" in out and "torch.mm ceiling" in out and "dense / filter shrunk <=" in out
-    assert "release's decoder operations" in out
+    assert "release's decoder operations" in out and "oneDNN forced" in out
+
+
+def test_prune_speed_onednn_copy_computes_the_same_depth():
+    bench = load_example("prune_speed", "benchmarks")
+    net = bench.variants(0.556)["filter shrunk"]
+    x = torch.rand(1, 3, 64, 64)
+    with torch.inference_mode():
+        torch.testing.assert_close(bench.with_onednn(net)(x)[0], net(x)[0], rtol=0, atol=1e-5)
 
 
 def test_loss_masks_benchmark(tiny_world, capsys):

@@ -213,8 +213,10 @@ def test_eval_skips_the_coarse_heads_and_keeps_the_finest_disparity():
     net = DispResNet(18).eval()
     x = torch.rand(2, 3, 64, 96)
     calls = []
-    for s in range(4):
-        net.decoder.decoder[10 + s].register_forward_hook(lambda m, i, o, s=s: calls.append(s))
+    for s in range(4):  # the eval path runs the heads by taps (forward_taps), not through forward
+        head = net.decoder.decoder[10 + s]
+        head.register_forward_hook(lambda m, i, o, s=s: calls.append(s))
+        head.forward_taps = lambda x, s=s, f=head.forward_taps: (calls.append(s), f(x))[1]
     with torch.no_grad():
         features = net.encoder(normalize_image(x))
         every = net.decoder(features)
@@ -414,6 +416,18 @@ def test_eval_decoder_follows_weight_changes():
         for block in dec.decoder[1:10:2]:
             block.conv.conv.weight.data = torch.randn_like(block.conv.conv.weight)
         _assert_eval_is_release(dec, feats, 1e-12)
+
+
+@pytest.mark.parametrize("shape", [(2, 16, 8, 12), (1, 3, 5, 7)])
+def test_a_head_by_taps_is_the_3x3_convolution(shape):
+    from integrations.sc_depth.model.networks import _Conv3x3
+
+    torch.manual_seed(16)
+    head = _Conv3x3(shape[1], 1).double()
+    with torch.no_grad():
+        head.conv.bias.fill_(0.7)  # a misplaced bias or tap shows
+        x = torch.randn(*shape, dtype=torch.float64)
+        torch.testing.assert_close(head.forward_taps(x), head(x), rtol=0, atol=1e-12)
 
 
 def test_fast_eval_off_runs_the_release_operations_bit_for_bit():

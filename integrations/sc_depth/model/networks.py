@@ -59,6 +59,26 @@ class _Conv3x3(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.conv(self.pad(x))
 
+    def forward_taps(self, x: Tensor) -> Tensor:
+        """``forward(x)`` for a one-output-channel convolution (the disparity heads), by taps.
+
+        A 3x3 convolution to one channel is nine 1x1 convolutions (one per kernel tap) whose
+        outputs are summed at the tap's offset. The nine tap maps come from one 1x1 convolution
+        to nine channels, which the CPU kernels run near their full rate (a convolution to a
+        single channel runs at a tenth of it), and the reflection padding is applied to the nine
+        tap maps instead of the input channels (padding commutes with a 1x1 convolution). Same
+        sums of products in another order: float rounding only.
+        """
+        conv = self.conv
+        b, c, h, w = x.shape
+        taps = conv.weight[0].permute(1, 2, 0).reshape(9, c, 1, 1)  # tap 3 * i + j = kernel (i, j)
+        y = F.pad(F.conv2d(x, taps), (1, 1, 1, 1), mode="reflect")
+        out = y[:, 0:1, 0:h, 0:w] + conv.bias.view(1, 1, 1, 1)
+        for t in range(1, 9):
+            i, j = divmod(t, 3)
+            out += y[:, t:t + 1, i:i + h, j:j + w]
+        return out
+
 
 # Rows (or columns) of the 2x2 kernels that a 3x3 kernel becomes on a x2 nearest-upsampled input:
 # an even output row reads input rows (i-1, i) with kernel rows [k0, k1 + k2], an odd one rows
@@ -94,16 +114,22 @@ class _ConvBlock(nn.Module):
         b, ca, h, w = x.shape
         o = conv.out_channels
         phase_w, skip_w = self._split_weight(conv.weight, ca)
-        phases = F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), phase_w)
-        if skip is None:
-            out = conv.bias.view(1, o, 1, 1).expand(b, o, 2 * h, 2 * w).contiguous()
+        padded = F.pad(x, (1, 1, 1, 1), mode="replicate")
+        if skip is None:  # each output pixel is one phase's: the bias goes into the phases, copied once
+            phases = F.conv2d(padded, phase_w, conv.bias.repeat(4))
+            out = x.new_empty(b, o, 2 * h, 2 * w)
         else:
+            phases = F.conv2d(padded, phase_w)
             out = F.conv2d(F.pad(skip, (1, 1, 1, 1), mode="reflect"), skip_w, conv.bias)
         grid = out.view(b, o, h, 2, w, 2)
         for a in (0, 1):
             for c in (0, 1):
                 k = 2 * a + c
-                grid[:, :, :, a, :, c] += phases[:, k * o:(k + 1) * o, a:a + h, c:c + w]
+                phase = phases[:, k * o:(k + 1) * o, a:a + h, c:c + w]
+                if skip is None:
+                    grid[:, :, :, a, :, c].copy_(phase)
+                else:
+                    grid[:, :, :, a, :, c] += phase
         return self.nonlin(out)
 
     def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor | None]:
@@ -149,10 +175,11 @@ class DepthDecoder(nn.Module):
     Without autograd (``torch.is_grad_enabled()`` false: ``torch.no_grad``, ``inference_mode``;
     whatever ``module.training`` says), with nearest upsampling and ``fast_eval`` true (the
     default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`:
-    the same sums of products in another order, so the results differ from the release's
-    operations by float rounding only. With autograd on (training), and always with
-    ``decoder.fast_eval = False``, the release's operations run, bit-identical to it. Forward
-    hooks on those blocks do not fire on the eval path (their modules are not called).
+    and each disparity head as :meth:`_Conv3x3.forward_taps`: the same sums of products in
+    another order, so the results differ from the release's operations by float rounding only.
+    With autograd on (training), and always with ``decoder.fast_eval = False``, the release's
+    operations run, bit-identical to it. Forward hooks on those blocks and on the heads do not
+    fire on the eval path (their modules are not called).
     """
 
     alpha = 10.0
@@ -196,7 +223,9 @@ class DepthDecoder(nn.Module):
                 x = self._upsample(x)
                 x = self.decoder[2 * k + 1](x if skip is None else torch.cat([x, skip], dim=1))
             if i in self.scales and (i == 0 or not finest_only):
-                disps.append(self.alpha * torch.sigmoid(self.decoder[10 + i](x)) + self.beta)
+                head = self.decoder[10 + i]
+                z = head.forward_taps(x) if phases and head.conv.out_channels == 1 else head(x)
+                disps.append(self.alpha * torch.sigmoid(z) + self.beta)
         return disps[::-1]
 
 

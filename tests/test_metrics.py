@@ -180,6 +180,27 @@ def test_depth_skips_images_without_gt_and_averages_per_image():
     assert m["rmse"] == pytest.approx((0.0 + 10.0) / 2)
 
 
+def test_depth_over_images_of_different_sizes_is_per_image_over_all_of_them():
+    """Sequences with other GT sizes: the ratios' median and std are over every image, not merged per size."""
+    rng = np.random.default_rng(0)
+    a_gt, b_gt = rng.uniform(1, 50, (3, 4, 6)), rng.uniform(1, 50, (2, 5, 8))
+    a_pred = a_gt * rng.uniform(0.5, 2.0, (3, 1, 1)) * rng.uniform(0.9, 1.1, a_gt.shape)
+    b_pred = b_gt * rng.uniform(0.5, 2.0, (2, 1, 1)) * rng.uniform(0.9, 1.1, b_gt.shape)
+    m = depth_metrics([a_gt, b_gt], [a_pred, b_pred], garg_crop=True)
+    each = [depth_metrics(g, p, garg_crop=True) for g, p in [*zip(a_gt, a_pred), *zip(b_gt, b_pred)]]
+    assert m["n_images"] == 5 and m["n_skipped"] == 0
+    for k in ("abs_rel", "rmse", "a1", "irmse"):
+        assert m[k] == pytest.approx(np.mean([e[k] for e in each]), rel=1e-12)
+    ratios = [e["scale"] for e in each]
+    assert m["scale"] == pytest.approx(np.median(ratios)) and m["scale_std"] == pytest.approx(np.std(ratios))
+    assert depth_metrics([a_gt], [a_pred]) == depth_metrics(a_gt, a_pred)
+    from integrations.sc_depth.evaluate import _depth
+
+    assert _depth([a_gt, b_gt], [a_pred, b_pred], True) == m  # eval's metrics.json
+    with pytest.raises(ValueError, match="both be lists"):
+        depth_metrics([a_gt], a_pred)
+
+
 @pytest.mark.parametrize(
     "gt, pred, match",
     [

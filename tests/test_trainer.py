@@ -252,6 +252,24 @@ def test_non_finite_loss_skips_then_stops(world, tmp_path, monkeypatch):
             t.train_step(batch)
 
 
+def test_a_resume_goes_on_counting_non_finite_losses_in_a_row(world, tmp_path, monkeypatch):
+    """--max-bad-steps 2: a non-finite step 2, a checkpoint, a resume whose step 3 is non-finite too stops
+    (the count of losses in a row was not saved, so a resume started it again at zero)."""
+    run = tmp_path / "nan_resume"
+    real = Trainer.compute_losses
+
+    def poisoned(self, *a, **k):
+        loss, terms = real(self, *a, **k)
+        return (loss * float("nan") if self.step + 1 >= 2 else loss), terms
+
+    monkeypatch.setattr(Trainer, "compute_losses", poisoned)
+    with pytest.warns(RuntimeWarning, match="non-finite"):
+        train(opts(world, run, steps=2, checkpoint_every=1, max_bad_steps=2))
+    assert torch.load(run / "last.pt", weights_only=False)["skips"] == {"in_a_row": 1}
+    with pytest.warns(RuntimeWarning), pytest.raises(FloatingPointError, match="2 non-finite losses in a row"):
+        train(opts(world, run, steps=4, checkpoint_every=1, max_bad_steps=2, resume=True))
+
+
 # ---------------------------------------------------------------- bad input
 
 

@@ -120,6 +120,13 @@ class SkipNonFinite:
         self.nets: list[nn.Module] = []
         self.buffers: list[torch.Tensor] = []
 
+    def state_dict(self) -> dict[str, int]:
+        """The count of non-finite losses in a row, kept in last.pt so that a resume goes on counting."""
+        return {"in_a_row": self.in_a_row}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.in_a_row = int(state["in_a_row"])
+
     def keep(self, nets: Iterable[nn.Module]) -> None:
         """Copy the networks' buffers, to put back if the step is skipped."""
         self.nets = list(nets)

@@ -117,14 +117,7 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
     """Depth metrics over all test frames (per-image means), also when sequences differ in GT size."""
     if not gts:
         return {}
-    if len({g.shape[-2:] for g in gts}) == 1:
-        return depth_metrics(np.concatenate(gts), np.concatenate(preds), min_depth=1e-3, max_depth=80.0,
-                             garg_crop=garg_crop)
-    parts = [depth_metrics(g, p, min_depth=1e-3, max_depth=80.0, garg_crop=garg_crop) for g, p in zip(gts, preds)]
-    n = np.array([m["n_images"] for m in parts], dtype=float)
-    counts = ("n_images", "n_skipped")
-    merged = {k: float(np.dot(n, [m[k] for m in parts]) / n.sum()) for k in parts[0] if k not in counts}
-    return {**merged, **{k: int(sum(m[k] for m in parts)) for k in counts}}
+    return depth_metrics(list(gts), list(preds), min_depth=1e-3, max_depth=80.0, garg_crop=garg_crop)
 
 
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,

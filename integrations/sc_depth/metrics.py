@@ -77,8 +77,8 @@ def _image_errors(g: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def depth_metrics(
-    gt: np.ndarray,
-    pred: np.ndarray,
+    gt: np.ndarray | list[np.ndarray],
+    pred: np.ndarray | list[np.ndarray],
     min_depth: float = 1e-3,
     max_depth: float = 80.0,
     garg_crop: bool = False,
@@ -94,7 +94,10 @@ def depth_metrics(
     Args:
         gt: ground-truth depth, shape (N, H, W) or (H, W), float, metres; 0 (or anything outside
             ``(min_depth, max_depth)``, inf included) means "no ground truth". Must not contain NaN.
-        pred: predicted depth, same shape as ``gt``, finite. Any positive scale when ``median_scaling``.
+            A list of (H, W) or (N, H, W) arrays evaluates images of different sizes together
+            (sequences with other GT sizes): the same per-image means, median and std of the ratios.
+        pred: predicted depth, same shape as ``gt`` (a list of the same shapes), finite. Any positive
+            scale when ``median_scaling``.
         min_depth: lower bound of the evaluated range and of the clamp (exclusive for gt).
         max_depth: upper bound of the evaluated range and of the clamp (exclusive for gt).
         garg_crop: also restrict to rows ``[0.40810811 H, 0.99189189 H)``, cols
@@ -120,26 +123,23 @@ def depth_metrics(
         >>> round(m["abs_rel"], 9), m["a1"], round(m["scale"], 9), m["n_images"]
         (0.0, 1.0, 0.333333333, 1)
     """
-    gt, pred = np.asarray(gt, dtype=np.float64), np.asarray(pred, dtype=np.float64)
-    if gt.shape != pred.shape:
-        raise ValueError(f"depth_metrics: gt and pred must have the same shape, got {gt.shape} and {pred.shape}")
-    if gt.ndim not in (2, 3):
-        raise ValueError(f"depth_metrics: gt/pred must be (N, H, W) or (H, W), got shape {gt.shape}")
-    if np.isnan(gt).any():
-        raise ValueError("depth_metrics: gt contains NaN; mark missing ground truth with 0")
-    if not np.isfinite(pred).all():
-        raise ValueError("depth_metrics: pred contains NaN or inf")
+    if isinstance(gt, (list, tuple)) != isinstance(pred, (list, tuple)) or (
+            isinstance(gt, (list, tuple)) and len(gt) != len(pred)):
+        raise ValueError("depth_metrics: gt and pred must both be arrays or both be lists of the same length")
+    gts, preds = (gt, pred) if isinstance(gt, (list, tuple)) else ([gt], [pred])
+    if not gts:
+        raise ValueError("depth_metrics: no images (empty lists)")
+    pairs = [_image_stack(g, p) for g, p in zip(gts, preds)]
     if not 0 < min_depth < max_depth:
         raise ValueError(f"depth_metrics: need 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
-    if gt.ndim == 2:
-        gt, pred = gt[None], pred[None]
-    crop = _garg_mask(*gt.shape[1:]) if garg_crop else None
+    crops: dict[tuple[int, int], np.ndarray] = {}
 
     errors, ratios = [], []
-    for i, (g, p) in enumerate(zip(gt, pred)):
+    images = ((g, p) for gs, ps in pairs for g, p in zip(gs, ps))
+    for i, (g, p) in enumerate(images):
         valid = (g > min_depth) & (g < max_depth)
-        if crop is not None:
-            valid &= crop
+        if garg_crop:
+            valid &= crops.setdefault(g.shape, _garg_mask(*g.shape))
         if not valid.any():
             continue
         g, p = g[valid], p[valid]
@@ -155,14 +155,28 @@ def depth_metrics(
         raise ValueError(
             f"depth_metrics: no image has a valid gt pixel in ({min_depth}, {max_depth})"
             + (" inside the Garg crop" if garg_crop else "")
-            + f" ({gt.shape[0]} images)")
+            + f" ({i + 1} images)")
 
     out: dict[str, float] = dict(zip(_DEPTH_KEYS, (float(v) for v in np.mean(errors, axis=0))))
     out["scale"] = float(np.median(ratios))
     out["scale_std"] = float(np.std(ratios))
     out["n_images"] = len(errors)
-    out["n_skipped"] = gt.shape[0] - len(errors)
+    out["n_skipped"] = i + 1 - len(errors)
     return out
+
+
+def _image_stack(gt: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(gt, pred)`` checked and as (N, H, W) float64 (depth_metrics' input rules)."""
+    gt, pred = np.asarray(gt, dtype=np.float64), np.asarray(pred, dtype=np.float64)
+    if gt.shape != pred.shape:
+        raise ValueError(f"depth_metrics: gt and pred must have the same shape, got {gt.shape} and {pred.shape}")
+    if gt.ndim not in (2, 3):
+        raise ValueError(f"depth_metrics: gt/pred must be (N, H, W) or (H, W), got shape {gt.shape}")
+    if np.isnan(gt).any():
+        raise ValueError("depth_metrics: gt contains NaN; mark missing ground truth with 0")
+    if not np.isfinite(pred).all():
+        raise ValueError("depth_metrics: pred contains NaN or inf")
+    return (gt[None], pred[None]) if gt.ndim == 2 else (gt, pred)
 
 
 # ----------------------------------------------------------------------------------------------- poses

@@ -172,13 +172,19 @@ class Checkpoints:
         optimizer: the run's optimiser.
         generator: the augmentation generator of this rank.
         options: the run's options (``asdict(TrainOptions)``), stored and compared on resume.
+        extras: more state saved beside the weights (objects with ``state_dict`` / ``load_state_dict``,
+            e.g. the pruning masks, Z, U, rho); a checkpoint without one of them is refused.
+        optional: the same, but a checkpoint written before they were saved loads without them (they
+            keep their fresh state), e.g. the count of non-finite losses in a row.
     """
 
     def __init__(self, out: Path, dp: Any, nets: dict[str, torch.nn.Module], optimizer: torch.optim.Optimizer,
-                 generator: torch.Generator, options: dict, extras: dict[str, Any] | None = None) -> None:
+                 generator: torch.Generator, options: dict, extras: dict[str, Any] | None = None,
+                 optional: dict[str, Any] | None = None) -> None:
         self.out, self.dp, self.nets, self.optimizer, self.generator = Path(out), dp, nets, optimizer, generator
         self.options = options
-        self.extras = extras or {}  # more state saved beside the weights (``state_dict`` / ``load_state_dict``)
+        self.extras = extras or {}
+        self.optional = optional or {}
 
     def save(self, name: str, step: int, best: float, weights_only: bool = False) -> None:
         """Write RUN/name atomically; ``weights_only`` keeps the weights, step, best and options."""
@@ -189,7 +195,7 @@ class Checkpoints:
             rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
             state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
                          cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
-        state.update({k: e.state_dict() for k, e in self.extras.items()})  # e.g. the pruning masks, Z, U, rho
+        state.update({k: e.state_dict() for k, e in {**self.extras, **self.optional}.items()})
         if self.dp.rank == 0:
             atomic_write(self.out / name, lambda f: torch.save(state, f))
 
@@ -219,6 +225,9 @@ class Checkpoints:
             raise ValueError(f"{path}: its optimizer state does not fit this run ({type(e).__name__}: {e})") from None
         for k, extra in self.extras.items():
             extra.load_state_dict(ckpt[k])
+        for k, extra in self.optional.items():
+            if k in ckpt:
+                extra.load_state_dict(ckpt[k])
         pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
         set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
         if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():

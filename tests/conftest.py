@@ -7,11 +7,16 @@ size reads it resized (the trainer trains at 64x96). Tests must not write into i
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+
+# Checkpoints skip their fsync in the tests (and in the CLIs they start): ~0.5 s per checkpoint of
+# the networks, and no test cuts the power (integrations/sc_depth/runfiles.py: atomic_write).
+os.environ.setdefault("AUGUNDO_FSYNC", "0")
 
 TINY_WORLD = dict(sequences=3, frames=12, size=(64, 224), seed=5, moving_objects=1)
 

@@ -233,6 +233,20 @@ def test_checkpoint_is_written_atomically(world, tmp_path, monkeypatch):
     assert not list(run.glob("*.tmp"))  # and no temp file is left behind
 
 
+@pytest.mark.parametrize("setting, syncs", [(None, 1), ("1", 1), ("0", 0)])
+def test_atomic_write_fsyncs_unless_told_not_to(tmp_path, monkeypatch, setting, syncs):
+    import integrations.sc_depth.runfiles as rf
+
+    calls = []
+    monkeypatch.setattr(rf.os, "fsync", lambda fd: calls.append(fd))
+    if setting is None:
+        monkeypatch.delenv("AUGUNDO_FSYNC", raising=False)
+    else:
+        monkeypatch.setenv("AUGUNDO_FSYNC", setting)
+    rf.atomic_write(tmp_path / "f.bin", lambda f: f.write(b"data"))
+    assert (tmp_path / "f.bin").read_bytes() == b"data" and len(calls) == syncs
+
+
 def test_non_finite_loss_skips_then_stops(world, tmp_path, monkeypatch):
     t = Trainer(opts(world, tmp_path / "nan", max_bad_steps=3))
     real = t.compute_losses

@@ -26,14 +26,21 @@ __all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "C
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
-    """``write(binary file)`` into a temp file beside ``path``, fsync, rename over ``path``."""
+    """``write(binary file)`` into a temp file beside ``path``, fsync, rename over ``path``.
+
+    The rename makes the write atomic for a crash or a kill of the process; the fsync before it
+    makes it survive a power cut or an OS crash too. ``AUGUNDO_FSYNC=0`` in the environment skips
+    the fsync (about 0.5 s per checkpoint of the SC-Depth networks on a VM disk): the test suite
+    sets it, since it never cuts the power.
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
         with open(tmp, "wb") as f:
             write(f)
             f.flush()
-            os.fsync(f.fileno())
+            if os.environ.get("AUGUNDO_FSYNC", "1") != "0":
+                os.fsync(f.fileno())
         os.replace(tmp, path)  # atomic: a crash never leaves a half-written file
     finally:
         tmp.unlink(missing_ok=True)

@@ -502,5 +502,5 @@ def test_eval_decoder_takes_the_phases_only_on_maps_of_phase_min_pixels_or_more(
         block.forward_upsampled = lambda x, skip, f=block.forward_upsampled: (seen.append(x.shape[-2] * x.shape[-1]), f(x, skip))[1]
     with torch.no_grad():
         dec(_random_features(1, 64, 224, torch.float32))
-    assert seen == [16 * 56, 32 * 112]  # 2x7, 4x14 and 8x28 maps run the release's operations
+    assert seen == [8 * 28, 16 * 56, 32 * 112]  # the 2x7 and 4x14 maps run the release's operations
     assert all(p >= DepthDecoder.phase_min_pixels for p in seen)

@@ -184,9 +184,11 @@ class DepthDecoder(nn.Module):
 
     alpha = 10.0
     beta = 0.01
-    phase_min_pixels = 512
+    phase_min_pixels = 200
     """Smallest map (h * w, before upsampling) whose upconv takes the eval path's phase convolutions:
-    on the coarse maps the weight comparison of the cache costs more than the phases save."""
+    on the coarser maps the phase convolutions and the cache's weight comparison cost more than
+    they save (measured per block, batch 1, 1 thread, Zen 3: the 8x26 map of 128x416 saves 1.6 of
+    9.9 ms, the 8x28 map of 64x224 0.3 of 2.4 ms, the 4x13 and 4x14 maps lose 0.3-0.9 ms)."""
     num_ch_dec = (16, 32, 64, 128, 256)
     scales = (0, 1, 2, 3)
 

@@ -2,8 +2,14 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+from pathlib import Path
 
+import pytest
 from conftest import load_example
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_plug_into_sc_depth_runs_and_masks_the_loss(capsys):
@@ -48,3 +54,21 @@ def test_demo_summary_survives_a_test_sequence_without_depth(tmp_path):
                "augundo": {"depth": {"abs_rel": 0.3, "a1": 0.5}, "odometry": {"seq_02": {"t_rel": 9.0, "r_rel": 1.0}}}}
     text = demo.write_summary(tmp_path, results, args, "seq_00", 60.0)  # was a KeyError on 'abs_rel'
     assert "| standard | n/a | n/a | n/a | n/a |" in text and "| augundo | 0.3000 | 0.5000 | 9.00 | 1.00 |" in text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script, out_var, table", [("prune_study_gpu.sh", None, "table.md"),
+                                                    ("ablation_gpu.sh", "OUT", "table.md")])
+def test_the_gpu_scripts_run_on_the_cpu_at_tiny_scale(script, out_var, table, tiny_world, tmp_path):
+    """No GPU has been lent to this project yet: the scripts' own code paths run here, on the CPU, at a
+    tiny scale (about 6 and 2 minutes on 2 cores), so that a first GPU run does not fail on a typo."""
+    out = tmp_path / "out"
+    env = {**os.environ, "DATA": str(tiny_world), "DEVICE": "cpu", "SIZE": "64x96", "SEEDS": "0" if out_var is None else "1",
+           "DENSE": "2", "ADMM": "2", "FT": "2", "VAL_EVERY": "2", "CKPT_EVERY": "2", "VO_LENGTHS": "1,2",
+           "STEPS": "2", "JOBS": "2", "THREADS": "2", "LIMIT": "600"}
+    if out_var:
+        env[out_var] = str(out)
+    args = ["bash", str(ROOT / "examples" / script)] + ([str(out)] if out_var is None else [])
+    proc = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "| " in (out / table).read_text()

@@ -209,6 +209,7 @@ def test_depth_over_images_of_different_sizes_is_per_image_over_all_of_them():
         (np.array([[1.0, np.nan]]), np.ones((1, 2)), "gt contains NaN"),
         (np.ones((1, 2)), np.array([[1.0, np.inf]]), "pred contains"),
         (np.zeros((2, 3, 3)), np.ones((2, 3, 3)), "no image has a valid gt pixel"),
+        (np.zeros((0, 3, 3)), np.ones((0, 3, 3)), r"no image has a valid gt pixel .*\(0 images\)"),
         (np.ones((1, 2)), -np.ones((1, 2)), "median"),
     ],
 )

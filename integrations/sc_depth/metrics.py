@@ -133,6 +133,7 @@ def depth_metrics(
     if not 0 < min_depth < max_depth:
         raise ValueError(f"depth_metrics: need 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
     crops: dict[tuple[int, int], np.ndarray] = {}
+    total = sum(len(gs) for gs, _ in pairs)
 
     errors, ratios = [], []
     images = ((g, p) for gs, ps in pairs for g, p in zip(gs, ps))
@@ -155,13 +156,13 @@ def depth_metrics(
         raise ValueError(
             f"depth_metrics: no image has a valid gt pixel in ({min_depth}, {max_depth})"
             + (" inside the Garg crop" if garg_crop else "")
-            + f" ({i + 1} images)")
+            + f" ({total} images)")
 
     out: dict[str, float] = dict(zip(_DEPTH_KEYS, (float(v) for v in np.mean(errors, axis=0))))
     out["scale"] = float(np.median(ratios))
     out["scale_std"] = float(np.std(ratios))
     out["n_images"] = len(errors)
-    out["n_skipped"] = i + 1 - len(errors)
+    out["n_skipped"] = total - len(errors)
     return out
 
 

@@ -174,7 +174,7 @@ class DepthDecoder(nn.Module):
 
     Without autograd (``torch.is_grad_enabled()`` false: ``torch.no_grad``, ``inference_mode``;
     whatever ``module.training`` says), with nearest upsampling and ``fast_eval`` true (the
-    default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`:
+    default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`
     and each disparity head as :meth:`_Conv3x3.forward_taps`: the same sums of products in
     another order, so the results differ from the release's operations by float rounding only.
     With autograd on (training), and always with ``decoder.fast_eval = False``, the release's

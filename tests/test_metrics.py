@@ -199,6 +199,9 @@ def test_depth_over_images_of_different_sizes_is_per_image_over_all_of_them():
     assert _depth([a_gt, b_gt], [a_pred, b_pred], True) == m  # eval's metrics.json
     with pytest.raises(ValueError, match="both be lists"):
         depth_metrics([a_gt], a_pred)
+    nested = [[2.0, 4.0], [8.0, 0.0]]  # nested lists of numbers are still one array, as before
+    predicted = [[6.0, 12.0], [24.0, 1.0]]
+    assert depth_metrics(nested, predicted) == depth_metrics(np.array(nested), np.array(predicted))
 
 
 @pytest.mark.parametrize(

@@ -430,6 +430,25 @@ def test_a_head_by_taps_is_the_3x3_convolution(shape):
         torch.testing.assert_close(head.forward_taps(x), head(x), rtol=0, atol=1e-12)
 
 
+def test_a_head_by_taps_keeps_the_dtype_of_the_convolution():
+    from integrations.sc_depth.model.networks import _Conv3x3
+
+    torch.manual_seed(17)
+    head = _Conv3x3(16, 1)
+    x = torch.randn(2, 16, 12, 20)
+    with torch.no_grad():
+        ref = head(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            auto, conv = head.forward_taps(x), head(x)
+        assert auto.dtype == conv.dtype == torch.bfloat16  # was float32: the float32 bias promoted the sum
+        torch.testing.assert_close(auto.float(), ref, rtol=0, atol=0.05)
+        half = _Conv3x3(16, 1).half()
+        half.load_state_dict(head.state_dict())
+        out = half.forward_taps(x.half())
+        assert out.dtype == torch.float16
+        torch.testing.assert_close(out.float(), ref, rtol=0, atol=1e-2)
+
+
 def test_fast_eval_off_runs_the_release_operations_bit_for_bit():
     torch.manual_seed(6)
     dec = _phase_decoder()  # phases everywhere if fast_eval were ignored

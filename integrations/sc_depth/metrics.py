@@ -123,12 +123,11 @@ def depth_metrics(
         >>> round(m["abs_rel"], 9), m["a1"], round(m["scale"], 9), m["n_images"]
         (0.0, 1.0, 0.333333333, 1)
     """
-    if isinstance(gt, (list, tuple)) != isinstance(pred, (list, tuple)) or (
-            isinstance(gt, (list, tuple)) and len(gt) != len(pred)):
-        raise ValueError("depth_metrics: gt and pred must both be arrays or both be lists of the same length")
-    gts, preds = (gt, pred) if isinstance(gt, (list, tuple)) else ([gt], [pred])
-    if not gts:
-        raise ValueError("depth_metrics: no images (empty lists)")
+    listed = _image_list(gt), _image_list(pred)
+    if listed[0] != listed[1] or (listed[0] and len(gt) != len(pred)):
+        raise ValueError("depth_metrics: gt and pred must both be arrays or both be lists of the same length "
+                         "of (H, W) / (N, H, W) arrays")
+    gts, preds = (gt, pred) if listed[0] else ([gt], [pred])
     pairs = [_image_stack(g, p) for g, p in zip(gts, preds)]
     if not 0 < min_depth < max_depth:
         raise ValueError(f"depth_metrics: need 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
@@ -140,7 +139,9 @@ def depth_metrics(
     for i, (g, p) in enumerate(images):
         valid = (g > min_depth) & (g < max_depth)
         if garg_crop:
-            valid &= crops.setdefault(g.shape, _garg_mask(*g.shape))
+            if g.shape not in crops:
+                crops[g.shape] = _garg_mask(*g.shape)
+            valid &= crops[g.shape]
         if not valid.any():
             continue
         g, p = g[valid], p[valid]
@@ -164,6 +165,13 @@ def depth_metrics(
     out["n_images"] = len(errors)
     out["n_skipped"] = total - len(errors)
     return out
+
+
+def _image_list(x: object) -> bool:
+    """A list (or tuple) of image arrays, (H, W) or (N, H, W), as opposed to nested lists of numbers
+    (which ``np.asarray`` turns into one array, as before lists were accepted)."""
+    return (isinstance(x, (list, tuple)) and len(x) > 0
+            and all(isinstance(e, np.ndarray) and e.ndim >= 2 for e in x))
 
 
 def _image_stack(gt: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

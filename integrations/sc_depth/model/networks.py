@@ -67,17 +67,21 @@ class _Conv3x3(nn.Module):
         to nine channels, which the CPU kernels run near their full rate (a convolution to a
         single channel runs at a tenth of it), and the reflection padding is applied to the nine
         tap maps instead of the input channels (padding commutes with a 1x1 convolution). Same
-        sums of products in another order: float rounding only.
+        sums of products in another order: float rounding only. The nine maps are summed in at
+        least float32 and the result has the dtype ``forward`` would give (half and bfloat16
+        modules, autocast).
         """
         conv = self.conv
         b, c, h, w = x.shape
         taps = conv.weight[0].permute(1, 2, 0).reshape(9, c, 1, 1)  # tap 3 * i + j = kernel (i, j)
-        y = F.pad(F.conv2d(x, taps), (1, 1, 1, 1), mode="reflect")
-        out = y[:, 0:1, 0:h, 0:w] + conv.bias.view(1, 1, 1, 1)
+        z = F.conv2d(x, taps)
+        y = F.pad(z, (1, 1, 1, 1), mode="reflect")  # (autocast runs the padding in float32)
+        acc = torch.promote_types(z.dtype, torch.float32)
+        out = y[:, 0:1, 0:h, 0:w].to(acc) + conv.bias.to(acc).view(1, 1, 1, 1)
         for t in range(1, 9):
             i, j = divmod(t, 3)
             out += y[:, t:t + 1, i:i + h, j:j + w]
-        return out
+        return out.to(z.dtype)
 
 
 # Rows (or columns) of the 2x2 kernels that a 3x3 kernel becomes on a x2 nearest-upsampled input:
@@ -175,7 +179,7 @@ class DepthDecoder(nn.Module):
     Without autograd (``torch.is_grad_enabled()`` false: ``torch.no_grad``, ``inference_mode``;
     whatever ``module.training`` says), with nearest upsampling and ``fast_eval`` true (the
     default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`
-    and each disparity head as :meth:`_Conv3x3.forward_taps`: the same sums of products in
+    and, on the CPU, each disparity head as :meth:`_Conv3x3.forward_taps`: the same sums of products in
     another order, so the results differ from the release's operations by float rounding only.
     With autograd on (training), and always with ``decoder.fast_eval = False``, the release's
     operations run, bit-identical to it. Forward hooks on those blocks and on the heads do not
@@ -226,7 +230,8 @@ class DepthDecoder(nn.Module):
                 x = self.decoder[2 * k + 1](x if skip is None else torch.cat([x, skip], dim=1))
             if i in self.scales and (i == 0 or not finest_only):
                 head = self.decoder[10 + i]
-                z = head.forward_taps(x) if phases and head.conv.out_channels == 1 else head(x)
+                taps = phases and head.conv.out_channels == 1 and x.device.type == "cpu"  # a CPU kernels' gap
+                z = head.forward_taps(x) if taps else head(x)
                 disps.append(self.alpha * torch.sigmoid(z) + self.beta)
         return disps[::-1]
 

@@ -100,4 +100,11 @@ def check_extra(batch: Mapping, extra: Mapping[str, str], b: int, size: tuple[in
             raise ValueError(f"{key}: a sparse map must be (B,1,H,W), got {tuple(x.shape)}")
         if kind != "label":
             _tensor(key, x)
-            _finite_range(key, x, 0.0 if kind in ("depth", "sparse") else None, None)
+        check_values(key, x, kind)
+
+
+def check_values(name: str, x: torch.Tensor, kind: str) -> None:
+    """The values a tensor of each kind may hold: finite, and >= 0 for depth and sparse maps (a
+    negative depth would never win its pixel in the sparse scatter); labels are anything."""
+    if kind != "label":
+        _finite_range(name, x, 0.0 if kind in ("depth", "sparse") else None, None)

@@ -486,8 +486,7 @@ def hash_uniform(keys: torch.Tensor, seed: int) -> torch.Tensor:
     return shr(z, 40).to(torch.float32) / float(1 << 24)
 
 
-_SAME_SIZE_INT = {torch.float32: torch.int32, torch.float64: torch.int64, torch.float16: torch.int16,
-                  torch.bfloat16: torch.int16}
+_SAME_SIZE_INT = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # by element size: a float's bits as an integer
 
 
 @dataclass(frozen=True)
@@ -505,17 +504,15 @@ class Points:
     def from_map(sparse: torch.Tensor) -> "Points":
         _, _, h, w = sparse.shape
         plane = sparse[:, 0]
-        bits = _SAME_SIZE_INT.get(plane.dtype)
         # nonzero() on the float bits as integers is the same test (a float is 0 iff its bits are,
         # but for -0.0, removed below) and runs faster on the CPU: 0.8 against 1.3 ms for 8x192x640
-        bij = (plane.view(bits) if bits is not None else plane).nonzero()  # (N,3): sample, row, column
+        bij = plane.view(_SAME_SIZE_INT[plane.element_size()]).nonzero()  # (N,3): sample, row, column
         b, i, j = bij.unbind(1)
         flat = (b * h + i) * w + j
         z = sparse.reshape(-1).index_select(0, flat)
-        if bits is not None:
-            real = z != 0  # -0.0 has a sign bit: not a point
-            if not bool(real.all()):
-                flat, b, i, j, z = flat[real], b[real], i[real], j[real], z[real]
+        real = z != 0  # -0.0 has a sign bit: not a point
+        if not bool(real.all()):
+            flat, b, i, j, z = flat[real], b[real], i[real], j[real], z[real]
         return Points(flat, b, i, j, z)
 
 

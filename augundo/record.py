@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from . import _functional as Fn
-from ._checks import _finite_range
+from ._checks import check_values
 from .transforms import TRANSFORMS, GeometricTransform, is_integer
 
 KINDS = ("image", "depth", "label", "sparse")
@@ -129,6 +129,19 @@ def size_matches(h: int, w: int, big_h: int, big_w: int) -> bool:
     return False
 
 
+def _check_matrix(m: torch.Tensor) -> None:
+    """ValueError unless the (B,3,3) float64 matrix is finite, invertible and affine."""
+    if not bool(torch.isfinite(m).all()):
+        raise ValueError("record matrix contains NaN or inf")
+    singular = torch.linalg.det(m) == 0  # the 3x3 determinant: that of the 2x2 part for an affine map
+    if bool(singular.any()):
+        raise ValueError(f"record matrix must be invertible; sample {int(singular.nonzero()[0])} is singular")
+    last = (m[:, 2] - torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)).abs().amax(1)
+    if bool((last > 1e-12).any()):
+        i = int(last.argmax())
+        raise ValueError(f"record matrix must be affine (last row [0, 0, 1]); sample {i} has {m[i, 2].tolist()}")
+
+
 @dataclass(frozen=True)
 class Record:
     """What was done to a batch; ``undo`` brings predictions back to the original frame.
@@ -161,15 +174,8 @@ class Record:
                 or not all(is_integer(v) and v >= 1 for v in self.size)):
             raise ValueError(f"record size must be (H, W) with two positive integers, got {self.size!r}")
         m = m.detach().to("cpu", torch.float64).clone()
-        if not bool(torch.isfinite(m).all()):
-            raise ValueError("record matrix contains NaN or inf")
-        singular = torch.linalg.det(m) == 0  # the 3x3 determinant: that of the 2x2 part for an affine map
-        if bool(singular.any()):
-            raise ValueError(f"record matrix must be invertible; sample {int(singular.nonzero()[0])} is singular")
-        last = (m[:, 2] - torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)).abs().amax(1)
-        if bool((last > 1e-12).any()):
-            i = int(last.argmax())
-            raise ValueError(f"record matrix must be affine (last row [0, 0, 1]); sample {i} has {m[i, 2].tolist()}")
+        if not _trusted:  # a pipeline's matrix is composed from checked params: finite, affine, invertible
+            _check_matrix(m)
         size = (int(self.size[0]), int(self.size[1]))
         options = {**DEFAULT_OPTIONS, **dict(self.options)}
         _check_options(options)
@@ -285,8 +291,9 @@ class Record:
         """
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-        if kind == "sparse" and isinstance(tensor, torch.Tensor) and tensor.is_floating_point():
-            _finite_range("sparse map", tensor, 0.0, None)  # a negative depth would never win its pixel
+        if isinstance(tensor, torch.Tensor) and (kind == "label" or tensor.is_floating_point()):
+            name = f"{kind} map" if kind in ("depth", "sparse") else kind
+            check_values(name, tensor, kind)  # the pipeline's rule for its extra keys
         return self._apply(tensor, kind)
 
     def _apply(self, x: torch.Tensor, kind: str, owned: bool = False) -> torch.Tensor:

@@ -432,9 +432,10 @@ class Rotate(GeometricTransform):
     """Rotate about the image centre by ``degrees`` (ROT), counter-clockwise as displayed."""
 
     code, param, identity = "ROT", "angle", 0.0
+    domain = (-180.0, 180.0)
 
     def __init__(self, degrees: tuple[float, float] = (-10.0, 10.0), p: float = 0.5) -> None:
-        super().__init__(_check_range("degrees", degrees, -180.0, 180.0), p)
+        super().__init__(self._domain_range("degrees", degrees), p)
 
     @classmethod
     def matrix(cls, params, size):
@@ -485,18 +486,19 @@ class Resize(GeometricTransform):
 class ResizeDown(Resize):
     """Zoom out about the centre by ``scale`` <= 1 (RZD); the output keeps the input size."""
 
+    domain = (0.0, 1.0)  # with Resize's open low bound: (0, 1]
+
     def __init__(self, scale: tuple[float, float] = (0.8, 1.0), p: float = 0.5) -> None:
-        lo, hi = _check_range("scale", scale, None, 1.0)
-        super().__init__((lo, hi), p)
-        self.code = "RZD"
+        super().__init__(scale, p)
 
 
 class ResizeUp(Resize):
     """Zoom in about the centre by ``scale`` >= 1 (RZU); the output keeps the input size."""
 
+    domain, domain_excludes_low = (1.0, math.inf), False
+
     def __init__(self, scale: tuple[float, float] = (1.0, 1.2), p: float = 0.5) -> None:
-        super().__init__(_check_range("scale", scale, 1.0, None), p)
-        self.code = "RZU"
+        super().__init__(scale, p)
 
 
 TRANSFORMS: dict[str, type[Transform]] = {

@@ -117,11 +117,11 @@ def broadcast_grid(theta: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     h, w = size
     u = (torch.arange(w, device=theta.device, dtype=theta.dtype) * 2 + 1) / w - 1
     v = (torch.arange(h, device=theta.device, dtype=theta.dtype) * 2 + 1) / h - 1
-    grid = torch.empty(theta.shape[0], h, w, 2, device=theta.device, dtype=theta.dtype)
-    for k in range(2):
+    planes = torch.empty(2, theta.shape[0], h, w, device=theta.device, dtype=theta.dtype)  # augundo's layout:
+    for k in range(2):  # each plane written contiguously, the grid a permuted view
         t = theta[:, k]
-        torch.add(t[:, 0, None, None] * u, t[:, 1, None, None] * v[:, None] + t[:, 2, None, None], out=grid[..., k])
-    return grid
+        torch.add(t[:, 0, None, None] * u, t[:, 1, None, None] * v[:, None] + t[:, 2, None, None], out=planes[k])
+    return planes.permute(1, 2, 3, 0)
 
 
 def needs_interpolation(matrix: torch.Tensor, size: tuple[int, int], tol: float = 1e-9) -> list[int]:

@@ -342,6 +342,8 @@ def test_a_matrix_that_is_not_affine_is_refused_everywhere() -> None:
     m[1, 2, 0] = 0.01  # a projective last row: the warps would ignore it, K' would not
     with pytest.raises(ValueError, match=r"affine.*sample 1"):
         augundo.apply_matrix(batch, m)
+    with pytest.raises(ValueError, match=r"affine.*sample 1"):
+        augundo.Record((48, 96), m, ())
     d, _ = _dict([])
     d["matrix"]["data"][6] = 0.001  # sample 0, row 2, column 0
     with pytest.raises(ValueError, match="affine"):
@@ -372,7 +374,10 @@ def test_a_non_finite_param_is_refused(value) -> None:
                                             (augundo.PointRemoval(p=1.0), "rate", 1.5),
                                             (augundo.Contrast(p=1.0), "factor", -0.1),
                                             (augundo.Hue(p=1.0), "shift", 0.7),
-                                            (Resize((0.8, 1.2), p=1.0), "scale", 0.0)])
+                                            (Resize((0.8, 1.2), p=1.0), "scale", 0.0),
+                                            (augundo.Rotate(p=1.0), "angle", 500.0),
+                                            (augundo.ResizeDown(p=1.0), "scale", 1.5),
+                                            (augundo.ResizeUp(p=1.0), "scale", 0.9)])
 def test_a_param_outside_its_domain_is_refused_naming_the_op(op, key, value) -> None:
     d, _ = _dict([op])
     d["ops"][0]["params"][key]["data"][0] = value
@@ -425,3 +430,10 @@ def test_record_apply_checks_a_sparse_map_like_the_pipeline() -> None:
     sp[0, 0, 3, 3] = -2.0
     with pytest.raises(ValueError, match="sparse map must be >= 0"):
         record.apply(sp, "sparse")
+    with pytest.raises(ValueError, match="depth map must be >= 0"):  # the same rule for every kind
+        record.apply(sp, "depth")
+    image = make_batch()["image"].clone()
+    image[1, 0, 2, 2] = float("nan")
+    with pytest.raises(ValueError, match="image"):
+        record.apply(image, "image")
+    assert record.apply(sp, "label").shape == sp.shape  # labels hold anything

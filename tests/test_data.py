@@ -98,16 +98,6 @@ def test_reader_on_the_synthetic_world(synth: Path) -> None:
     assert native["image"].shape == (3, 32, 128) and native["depth"].shape == (1, 64, 224)
 
 
-def test_native_depth_reads_each_map_once(synth: Path, monkeypatch) -> None:
-    reads = []
-    real = data.load_depth
-    monkeypatch.setattr(data, "load_depth", lambda p: (reads.append(Path(p).name), real(p))[1])
-    frames = data.FrameDataset(synth / "seq_00", size=(32, 128), native_depth=True)
-    items = [frames[i] for i in range(len(frames))] + [frames[0]]  # item 0 again: read from the file
-    assert sorted(reads) == sorted([p.name for p in frames.sequence.depth] + [frames.sequence.depth[0].name])
-    assert torch.equal(items[0]["depth"], items[-1]["depth"])
-
-
 def test_size_and_max_frames_are_checked(kitti: Path) -> None:
     with pytest.raises(ValueError, match="size"):
         data.TripletDataset(kitti, size=(100, 224))

@@ -518,7 +518,8 @@ def main(argv: list[str]) -> int:
 def planned_differences(job: Job, data: str, preset: str, train_opts: list[str]) -> dict:
     """The options in which a finished run's config.json differs from what this command would train
     ({} when it has no config.json). Such a run would be skipped, so the table would mix settings."""
-    from .options import read_config
+    from .options import read_config, resumable_options
+    from .runfiles import jsonish
 
     config = job.folder / "config.json"
     if not config.is_file():
@@ -528,13 +529,9 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     except (FileNotFoundError, ValueError) as e:
         return {"config.json": str(e)}
     want = _train_options(train_argv(job, data, preset, train_opts)).__dict__
-    ignore = {"resume", "out", "progress", "data"}
-    return {k: (have.get(k), v) for k, v in want.items()
-            if k not in ignore and k in have and _norm(have[k]) != _norm(v)}
-
-
-def _norm(v):
-    return list(v) if isinstance(v, (tuple, list)) else v
+    # where the run lives, and the options a --resume may change that do not change what it computes
+    ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})
+    return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}
 
 
 def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str]) -> int:

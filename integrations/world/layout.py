@@ -315,10 +315,8 @@ class FrameDataset(Dataset):
         self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
         self.native_depth = native_depth
         self._depth_shape = None  # the sequence's depth-map size, from its first map (batches stack them)
-        self._first_depth = None  # that map, read once: item 0 uses it
         if self.sequence.depth is not None and native_depth:
-            self._first_depth = load_depth(self.sequence.depth[0])
-            self._depth_shape = self._first_depth.shape
+            self._depth_shape = load_depth(self.sequence.depth[0]).shape
 
     def __len__(self) -> int:
         return len(self.sequence)
@@ -332,8 +330,7 @@ class FrameDataset(Dataset):
             "index": int(index),
         }
         if seq.depth is not None:
-            first, self._first_depth = (self._first_depth, None) if index == 0 else (None, self._first_depth)
-            depth = first if first is not None else load_depth(seq.depth[index])
+            depth = load_depth(seq.depth[index])
             if self._depth_shape is not None and depth.shape != self._depth_shape:
                 raise ValueError(f"depth {seq.depth[index]} is {depth.shape[0]}x{depth.shape[1]}, but the sequence's "
                                  f"first map ({seq.depth[0].name}) is {self._depth_shape[0]}x{self._depth_shape[1]}")

@@ -126,14 +126,11 @@ class _ConvBlock(nn.Module):
             phases = F.conv2d(padded, phase_w)
             out = F.conv2d(F.pad(skip, (1, 1, 1, 1), mode="reflect"), skip_w, conv.bias)
         grid = out.view(b, o, h, 2, w, 2)
+        put = Tensor.copy_ if skip is None else Tensor.add_
         for a in (0, 1):
             for c in (0, 1):
                 k = 2 * a + c
-                phase = phases[:, k * o:(k + 1) * o, a:a + h, c:c + w]
-                if skip is None:
-                    grid[:, :, :, a, :, c].copy_(phase)
-                else:
-                    grid[:, :, :, a, :, c] += phase
+                put(grid[:, :, :, a, :, c], phases[:, k * o:(k + 1) * o, a:a + h, c:c + w])
         return self.nonlin(out)
 
     def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor | None]:
@@ -220,6 +217,7 @@ class DepthDecoder(nn.Module):
     def forward(self, features: list[Tensor], finest_only: bool = False) -> list[Tensor]:
         x, disps = features[-1], []
         phases = self.fast_eval and self.upsample_mode == "nearest" and not torch.is_grad_enabled()  # class doc
+        taps = phases and x.device.type == "cpu"  # the heads' fast path closes a gap of the CPU kernels
         for k, i in enumerate(range(4, -1, -1)):
             x = self.decoder[2 * k](x)
             skip = features[i - 1] if i > 0 else None
@@ -230,7 +228,6 @@ class DepthDecoder(nn.Module):
                 x = self.decoder[2 * k + 1](x if skip is None else torch.cat([x, skip], dim=1))
             if i in self.scales and (i == 0 or not finest_only):
                 head = self.decoder[10 + i]
-                taps = phases and head.conv.out_channels == 1 and x.device.type == "cpu"  # a CPU kernels' gap
                 z = head.forward_taps(x) if taps else head(x)
                 disps.append(self.alpha * torch.sigmoid(z) + self.beta)
         return disps[::-1]

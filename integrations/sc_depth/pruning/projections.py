@@ -39,17 +39,14 @@ def _check(w: Tensor, name: str = "w", three: bool = False) -> None:
 def _keep_largest(scores: Tensor, n_prune: int) -> Tensor:
     """Bool mask over a flat score vector keeping all but the ``n_prune`` smallest (exact count).
 
-    Ties at the threshold go by index: of the scores equal to the smallest kept one, the lowest
-    indices are kept (``torch.topk`` alone gives no order among ties).
+    Ties go by index: of equal scores, the lowest indices are kept (a stable descending sort;
+    ``torch.topk`` alone gives no order among ties).
     """
     flat = scores.flatten()
+    keep = torch.zeros(flat.numel(), dtype=torch.bool, device=flat.device)
     n_keep = flat.numel() - n_prune
-    if n_keep <= 0:
-        return torch.zeros(flat.numel(), dtype=torch.bool, device=flat.device)
-    threshold = torch.topk(flat, n_keep, sorted=False).values.min()
-    keep = flat > threshold
-    need = n_keep - int(keep.sum())
-    keep[(flat == threshold).nonzero().squeeze(1)[:need]] = True
+    if n_keep > 0:
+        keep[torch.sort(flat, descending=True, stable=True).indices[:n_keep]] = True
     return keep
 
 

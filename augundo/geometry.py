@@ -30,13 +30,13 @@ __all__ = ["about_centre", "hflip", "identity", "intrinsics_after", "rotation", 
            "translation", "vflip"]
 
 
-def _f64(x: torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(x).detach().to("cpu", torch.float64)
+def _cpu(x: torch.Tensor, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    return torch.as_tensor(x).detach().to("cpu", dtype)
 
 
 def _per_sample(name: str, x: torch.Tensor, dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """``x`` as a (B,) CPU tensor of ``dtype``; anything else (a scalar, a (B,1)) is an error."""
-    t = torch.as_tensor(x).detach().to("cpu", dtype)
+    t = _cpu(x, dtype)
     if t.ndim != 1 or t.shape[0] == 0:
         raise ValueError(f"{name} must be a (B,) tensor with one value per sample, got shape {tuple(t.shape)}")
     return t
@@ -57,7 +57,7 @@ def translation(tx: torch.Tensor, ty: torch.Tensor) -> torch.Tensor:
 
 def about_centre(linear: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """A 2x2 linear map (B,2,2) acting about the image centre ``(W/2, H/2)`` of an (H, W) image."""
-    m = _f64(linear)
+    m = _cpu(linear)
     if m.ndim != 3 or m.shape[1:] != (2, 2) or m.shape[0] == 0:
         raise ValueError(f"linear must be a (B,2,2) tensor, got shape {tuple(m.shape)}")
     return Fn.about_centre(m, size)
@@ -96,7 +96,7 @@ def vflip(applied: torch.Tensor, height: int) -> torch.Tensor:
 
 def to_normalised(matrix: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``N A N^-1``: the map in ``grid_sample`` coordinates (align_corners=False), resolution-free."""
-    return Fn.normalise_matrix(_f64(matrix), size)
+    return Fn.normalise_matrix(_cpu(matrix), size)
 
 
 def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:

@@ -408,7 +408,7 @@ class Record:
         expect = compose(self.ops, b, self.size)
         tol = 1e-12 * (1.0 + max(self.size))
         err = float((expect - self._matrix).abs().max())
-        if not err <= tol:  # NaN compares false either way
+        if not err <= tol:  # params and matrix are finite here; an overflow to inf or NaN still fails
             raise ValueError(f"record matrix disagrees with its ops' params by {err!r} (> {tol!r}): "
                              f"the record was edited or is not from Record.to_dict()")
 

@@ -371,8 +371,9 @@ def collect(out: str | Path, codes: list[str] | None = None) -> list[dict]:
 
 
 def _row_order(row: dict, codes: list[str]) -> tuple:
-    """The plan's order: the full preset, leave-one-out in the preset's code order, the baselines,
-    then the sweep by code and numeric degree; seeds in order within each."""
+    """The table's order (collect sees the runs, not the plan): the full preset, leave-one-out in the
+    preset's code order, the baselines as standard, naive, none, then the sweep by code and numeric
+    degree, and any other label last; seeds in order within each."""
     v = row["variant"]
     baselines = {"standard": 2, "naive": 3, "none": 4}
     if v == "all":
@@ -442,7 +443,7 @@ def _train_options(argv: list[str], allow_abbrev: bool = True):
 def _check_train_opts(rest: list[str], data: str):
     """The pass-through train flags as the runs will get them; the runner's own (and ``--config``,
     which could set them) are refused, abbreviations too; the rest must be valid train options
-    (ranges and files checked once here, not in every run)."""
+    (ranges and files checked here, before any run starts; each run checks them again as it parses)."""
     import contextlib
     import io
 

@@ -156,7 +156,9 @@ class Pipeline:
         return self._apply(batch, params, (h, w))
 
     def replay(self, batch: Mapping[str, torch.Tensor], record: Record) -> dict[str, torch.Tensor]:
-        """Apply exactly what ``record`` says to ``batch`` (bit for bit on the same device)."""
+        """Apply exactly what ``record`` says to ``batch`` (bit for bit on the same device). The
+        geometry is the record's matrix, so a record of :func:`apply_matrix` (no ops) replays on an
+        empty pipeline with the same options."""
         batch, (b, h, w) = check_batch(batch)
         check_extra(batch, self.extra, b, (h, w))
         if not isinstance(record, Record):
@@ -169,14 +171,11 @@ class Pipeline:
             raise ValueError(f"record was made by a pipeline configured differently: settings "
                              f"{[op.settings for op in record.ops]}, options {dict(record.options)}; this one has "
                              f"{mine}, {self.options}")
-        if not record.ops and not record._groups.all_identity:  # noqa: SLF001 - same package
-            raise ValueError("record has a geometry but no ops (it comes from augundo.apply_matrix): "
-                             "replay it with apply_matrix(batch, record.matrix, **record.options)")
         if record.batch_size != b or record.size != (h, w):
             raise ValueError(
                 f"batch is {b}x{h}x{w} but the record is for {record.batch_size}x{record.size[0]}x{record.size[1]}"
             )
-        return self._apply(batch, [op.params for op in record.ops], (h, w))[0]
+        return self._run(batch, [op.params for op in record.ops], record)  # the record's own matrix, as undo uses
 
     # ------------------------------------------------------------------ the work
 
@@ -190,10 +189,15 @@ class Pipeline:
             if isinstance(t, GeometricTransform):
                 matrix = t.matrix(p, size) @ matrix
         record = Record(size, matrix, ops, self.options, _trusted=True)
+        return self._run(batch, params, record), record
+
+    def _run(self, batch: Mapping[str, torch.Tensor], params: list[Params], record: Record) -> dict[str, torch.Tensor]:
+        """The ops' work on a checked batch: colour and pixel ops with ``params``, then the geometry of
+        ``record`` (whose matrix agrees with the params) and the point removals."""
         image = self._photometric(batch["image"], params)
         removals = [(t, p) for t, p in zip(self.transforms, params)
                     if isinstance(t, PointTransform) and bool(p["applied"].any())]
-        return _move(batch, image, image is not batch["image"], record, removals, self.extra), record
+        return _move(batch, image, image is not batch["image"], record, removals, self.extra)
 
     def _photometric(self, image: torch.Tensor, params: list[Params]) -> torch.Tensor:
         """Colour and pixel ops in order, each on the whole batch (or its applied samples)."""

@@ -401,13 +401,15 @@ def test_the_constructor_checks_what_from_dict_checks() -> None:
                        augundo.apply_matrix(batch, good.matrix)[0]["image"])
 
 
-def test_an_apply_matrix_record_does_not_replay_as_the_identity() -> None:
+@pytest.mark.parametrize("matrix", [geometry.hflip(torch.tensor([True, True, False]), 96),
+                                    geometry.rotation(torch.tensor([10.0, 0.0, -20.0]), (48, 96))])
+def test_an_apply_matrix_record_does_not_replay_as_the_identity(matrix) -> None:
     batch = make_batch()
-    out, record = augundo.apply_matrix(batch, geometry.hflip(torch.tensor([True, True, False]), 96))
-    with pytest.raises(ValueError, match="apply_matrix"):
-        augundo.Pipeline([]).replay(batch, record)
-    again = augundo.apply_matrix(batch, record.matrix, **record.options)[0]
-    assert torch.equal(again["image"], out["image"])
+    out, record = augundo.apply_matrix(batch, matrix)
+    again = augundo.Pipeline([]).replay(batch, record)  # the record's matrix, not the empty ops' identity
+    assert not torch.equal(again["image"], batch["image"])
+    for k in ("image", "sparse_depth", "intrinsics"):
+        assert torch.equal(again[k], out[k]), k
     _, plain = augundo.apply_matrix(batch, geometry.identity(3))
     assert torch.equal(augundo.Pipeline([]).replay(batch, plain)["image"], batch["image"])
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import secrets
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 
 from ._checks import check_batch, check_extra
@@ -50,7 +51,7 @@ def _check_options(image_padding: str, scale_depth: bool, extra: Mapping[str, st
                    sparse_collisions: str) -> dict[str, str]:
     if image_padding not in _PADDINGS:
         raise ValueError(f"image_padding must be one of {_PADDINGS}, got {image_padding!r}")
-    if not isinstance(scale_depth, bool):
+    if not isinstance(scale_depth, (bool, np.bool_)):
         raise TypeError(f"scale_depth must be True or False, got {scale_depth!r}")
     if sparse_collisions not in COLLISIONS:
         raise ValueError(f"sparse_collisions must be one of {COLLISIONS}, got {sparse_collisions!r}")
@@ -112,7 +113,7 @@ class Pipeline:
         self.extra = _check_options(image_padding, scale_depth, extra, sparse_collisions)
         self.transforms = transforms
         self.image_padding = image_padding
-        self.scale_depth = scale_depth
+        self.scale_depth = bool(scale_depth)
         self.sparse_collisions = sparse_collisions
 
     def __repr__(self) -> str:
@@ -276,6 +277,6 @@ def apply_matrix(
     check_extra(batch, extra, b, (h, w))
     if not isinstance(matrix, torch.Tensor) or matrix.shape != (b, 3, 3):
         raise ValueError(f"matrix must be a (B,3,3) tensor with B = {b}, got {getattr(matrix, 'shape', matrix)!r}")
-    options = {"image_padding": image_padding, "scale_depth": scale_depth, "sparse_collisions": sparse_collisions}
+    options = {"image_padding": image_padding, "scale_depth": bool(scale_depth), "sparse_collisions": sparse_collisions}
     record = Record((h, w), matrix, (), options)  # checks it: finite, affine, invertible (naming the sample)
     return _move(batch, batch["image"], False, record, [], extra), record

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import InitVar, dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 
 from . import _functional as Fn
@@ -248,9 +249,9 @@ class Record:
     def _scale_depth_flag(self, scale_depth: object) -> bool:
         if scale_depth is None:
             return bool(self.options["scale_depth"])
-        if not isinstance(scale_depth, bool):
+        if not isinstance(scale_depth, (bool, np.bool_)):
             raise TypeError(f"scale_depth must be True, False or None, got {scale_depth!r}")
-        return scale_depth
+        return bool(scale_depth)
 
     def _check_spatial(self, name: str, x: object, floating: bool = True) -> None:
         if not isinstance(x, torch.Tensor) or (floating and not x.is_floating_point()):
@@ -400,7 +401,7 @@ class Record:
                 dtype = {"applied": torch.bool, "seed": torch.int64}.get(k, torch.float64)
                 if v.dtype != dtype:
                     raise ValueError(f"record op {i} ({op.name}) param {k!r} is {v.dtype}, expected {dtype}")
-            problem = cls.check_params(op._params)  # noqa: SLF001
+            problem = cls.check_params(op._params) or cls.check_settings(op._settings)  # noqa: SLF001
             if problem:
                 raise ValueError(f"record op {i} ({op.name}): {problem}")
         if not self.ops:

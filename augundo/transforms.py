@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import ClassVar
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -120,6 +121,7 @@ class Transform:
         """What is wrong with recorded ``params`` for this transform (non-finite or outside
         :attr:`domain`), or None. Shapes and dtypes are the record's concern."""
         lo, hi = cls.domain
+        applied = params.get("applied")
         for key, v in params.items():
             if key in ("applied", "seed") or not v.is_floating_point():
                 continue
@@ -128,7 +130,16 @@ class Transform:
             if key == cls.param and bool(((v <= lo) if cls.domain_excludes_low else (v < lo)).any() | (v > hi).any()):
                 bound = "(" if cls.domain_excludes_low else "["
                 return f"param {key!r} must lie in {bound}{lo}, {hi}], got {v.tolist()}"
+            if applied is not None and bool((v[~applied] != cls.identity).any()):
+                # sample() writes the identity where a sample is not applied; anything else was edited
+                return (f"param {key!r} must be the identity {cls.identity} where 'applied' is false, "
+                        f"got {v.tolist()} with applied {applied.tolist()}")
         return None
+
+    @classmethod
+    def check_settings(cls, settings: Mapping[str, Any]) -> str | None:
+        """What is wrong with recorded fixed ``settings`` (see :meth:`settings`), or None."""
+        return f"takes no settings, got {dict(settings)!r}" if settings else None
 
     @property
     def codes(self) -> tuple[str, ...]:
@@ -317,6 +328,13 @@ class PatchRemoval(ImageTransform):
     def settings(self) -> dict:
         return {"size": self.size}
 
+    @classmethod
+    def check_settings(cls, settings: Mapping[str, Any]) -> str | None:
+        size = settings.get("size")
+        if set(settings) != {"size"} or isinstance(size, bool) or not isinstance(size, int) or size < 1 or size % 2 == 0:
+            return f"settings must be {{'size': an odd positive int}}, got {dict(settings)!r}"
+        return None
+
     def __repr__(self) -> str:
         return f"PatchRemoval(density={self.range}, size={self.size}, p={self.p})"
 
@@ -440,6 +458,9 @@ class Rotate(GeometricTransform):
     @classmethod
     def matrix(cls, params, size):
         return geometry.rotation(params["angle"], size)
+
+    def __repr__(self) -> str:  # the constructor's keyword (the drawn parameter is "angle")
+        return f"Rotate(degrees={self.range}, p={self.p})"
 
 
 class Resize(GeometricTransform):

@@ -19,6 +19,7 @@ from augundo import (
     Hue,
     PatchRemoval,
     PointRemoval,
+    Resize,
     ResizeDown,
     ResizeUp,
     Rotate,
@@ -370,6 +371,12 @@ def test_numpy_scalars_are_numbers() -> None:
         Rotate(p=np.bool_(True))
     with pytest.raises(ValueError, match="size"):
         PatchRemoval(size=np.float64(5.0))
+    pipe = augundo.Pipeline([Resize((1.2, 1.2), p=1.0)], scale_depth=np.bool_(True))  # a numpy bool is a bool
+    assert pipe.scale_depth is True
+    out, record = pipe(batch(), generator=0)
+    assert record.to_dict()["options"]["scale_depth"] is True  # still JSON
+    assert torch.equal(record.undo(torch.ones(B, 1, H, W), scale_depth=np.bool_(False))[0],
+                       record.undo(torch.ones(B, 1, H, W), scale_depth=False)[0])
 
 
 def test_clear_errors_for_common_slips() -> None:
@@ -379,3 +386,12 @@ def test_clear_errors_for_common_slips() -> None:
     raises_naming("loader", augundo.wrap, 5, PIPE, exc=TypeError)  # at the call, not at iteration
     raises_naming("loader", augundo.wrap, {"image": torch.rand(B, 3, H, W)}, PIPE, exc=TypeError)
     raises_naming("scale_depth", augundo.Pipeline, [], scale_depth="yes", exc=TypeError)
+
+
+def test_each_transform_repr_rebuilds_it() -> None:
+    """A transform's repr is a constructor call with its own keywords (Rotate's is ``degrees``,
+    although the parameter it draws is ``angle``)."""
+    for t in augundo.preset("kitti-completion").transforms + [Gamma(), GaussianNoise(), VerticalFlip()]:
+        again = eval(repr(t), vars(augundo))
+        assert type(again) is type(t) and repr(again) == repr(t)
+    assert repr(Rotate((-20.0, 20.0))) == "Rotate(degrees=(-20.0, 20.0), p=0.5)"

@@ -89,6 +89,23 @@ def test_from_dict_names_the_op_whose_params_are_missing() -> None:
         augundo.Record.from_dict(d)
 
 
+def test_from_dict_refuses_a_value_on_a_sample_the_op_skipped_and_bad_settings() -> None:
+    d, _ = _dict([augundo.Brightness(p=1.0)])
+    augundo.Record.from_dict(d)
+    d["ops"][0]["params"]["applied"]["data"][0] = False  # its factor stays: a replay would silently skip it
+    with pytest.raises(ValueError, match=r"Brightness.*identity 1.0 where 'applied' is false"):
+        augundo.Record.from_dict(d)
+    for settings in ({"size": 4}, {"size": 2.5}, {"size": True}, {}, {"size": 5, "shape": "disc"}):
+        d, _ = _dict([augundo.PatchRemoval(p=1.0)])
+        d["ops"][0]["settings"] = settings
+        with pytest.raises(ValueError, match="PatchRemoval.*settings"):
+            augundo.Record.from_dict(d)
+    d, _ = _dict()
+    d["ops"][2]["settings"] = {"size": 5}
+    with pytest.raises(ValueError, match="Rotate.*takes no settings"):
+        augundo.Record.from_dict(d)
+
+
 @pytest.mark.parametrize("size", [[48.5, 96], [48, "96"], [48], [0, 96], [48, True]])
 def test_from_dict_rejects_a_bad_size(size) -> None:
     d, _ = _dict()

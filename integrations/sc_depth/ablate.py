@@ -429,17 +429,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _train_options(argv: list[str], allow_abbrev: bool = True):
-    """``argv`` parsed by train's parser into its ``TrainOptions`` (no checks beyond argparse's)."""
-    from .options import TrainOptions, build_parser
-
-    parser = build_parser()
-    parser.allow_abbrev = allow_abbrev
-    ns = vars(parser.parse_args(argv))
-    ns.pop("config")
-    return TrainOptions(**ns)
-
-
 def _check_train_opts(rest: list[str], data: str):
     """The pass-through train flags as the runs will get them; the runner's own (and ``--config``,
     which could set them) are refused, abbreviations too; the rest must be valid train options
@@ -447,7 +436,7 @@ def _check_train_opts(rest: list[str], data: str):
     import contextlib
     import io
 
-    from .options import check_options
+    from .options import check_options, train_options
 
     for flag in rest:
         name = flag.split("=")[0]
@@ -457,7 +446,7 @@ def _check_train_opts(rest: list[str], data: str):
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):  # "--see 3" must not become --seed 3 for every run
-            opts = _train_options(["--data", data, "--out", "x", *rest], allow_abbrev=False)
+            opts = train_options(["--data", data, "--out", "x", *rest], allow_abbrev=False)
     except SystemExit:
         why = (err.getvalue().strip().splitlines()[-1:] or [""])[0].split("error: ", 1)[-1]
         raise ValueError(f"unknown or bad train option(s): {why} (write flags in full; see train --help)") from None
@@ -519,7 +508,7 @@ def main(argv: list[str]) -> int:
 def planned_differences(job: Job, data: str, preset: str, train_opts: list[str]) -> dict:
     """The options in which a finished run's config.json differs from what this command would train
     ({} when it has no config.json). Such a run would be skipped, so the table would mix settings."""
-    from .options import read_config, resumable_options
+    from .options import read_config, resumable_options, train_options
     from .runfiles import jsonish
 
     config = job.folder / "config.json"
@@ -529,7 +518,7 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
         have = read_config(config)
     except (FileNotFoundError, ValueError) as e:
         return {"config.json": str(e)}
-    want = _train_options(train_argv(job, data, preset, train_opts)).__dict__
+    want = train_options(train_argv(job, data, preset, train_opts)).__dict__
     # where the run lives, and the options a --resume may change that do not change what it computes
     ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})
     return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}

@@ -18,8 +18,8 @@ from typing import Any, Callable
 from ..args import csv_arg, size_arg, yes_no_arg
 from .pruning.projections import METHODS as PRUNE_METHODS
 
-__all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "parse_size", "resumable_options",
-           "read_config", "LEGACY_DEFAULTS"]
+__all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "train_options", "parse_size",
+           "resumable_options", "read_config", "LEGACY_DEFAULTS"]
 
 AUG_MODES = ("none", "standard", "naive", "augundo")
 # What an option meant in runs written before it existed, where that differs from today's default
@@ -270,6 +270,14 @@ def range_problems(opts: Any) -> list[str]:
     return problems
 
 
+def options_from_flags(cls: type, parser: argparse.ArgumentParser, argv: list[str]) -> Any:
+    """``argv`` parsed by ``parser`` (one flag per field of ``cls``) into a ``cls``; no checks beyond
+    argparse's (it exits with status 2 on a bad flag). ``--config`` is the parser's, not a field."""
+    ns = vars(parser.parse_args(argv))
+    ns.pop("config", None)
+    return cls(**ns)
+
+
 def parse_options(cls: type, argv: list[str], build: Callable[..., argparse.ArgumentParser],
                   read: Callable[[str], dict], check: Callable[[Any], list[str]]) -> Any:
     """``--config`` defaults, then the flags, then ``check``; argparse exits with status 2 and a message."""
@@ -284,9 +292,7 @@ def parse_options(cls: type, argv: list[str], build: Callable[..., argparse.Argu
             build().error(f"--config: {e}")
         defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}  # a new run of the same setup
     parser = build(defaults)
-    ns = vars(parser.parse_args(argv))
-    ns.pop("config")
-    opts = cls(**ns)
+    opts = options_from_flags(cls, parser, argv)
     problems = check(opts)
     if problems:
         parser.error("; ".join(problems))
@@ -298,6 +304,14 @@ def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
     return options_parser(TrainOptions, "python -m integrations.sc_depth train",
                           "Train SC-Depth v1 with none|standard|naive|augundo augmentation.", defaults,
                           types={"max_frames": int})
+
+
+def train_options(argv: list[str], allow_abbrev: bool = True) -> TrainOptions:
+    """``argv`` parsed by train's parser (no ``--config`` defaults, no checks beyond argparse's);
+    ``allow_abbrev=False`` refuses abbreviated flags (``--see 3`` is then not ``--seed 3``)."""
+    parser = build_parser()
+    parser.allow_abbrev = allow_abbrev
+    return options_from_flags(TrainOptions, parser, argv)
 
 
 def check_options(opts: TrainOptions) -> list[str]:

@@ -110,7 +110,9 @@ class TrainLoop:
         return self.out
 
     def _validation(self, val_log: CsvLog, bar) -> None:
-        """Validate; a better result is the new ``best`` and best.pt; one val.csv row (``best``: 1 if better)."""
+        """Validate; a better result is the new ``best`` and best.pt; one val.csv row (its ``best``
+        column, 1 if better, is kept only where ``VAL_FIELDS`` lists it: DeepVO's does, SC-Depth's
+        follows the release's metrics and does not)."""
         metrics = self.validate()
         if metrics is None:  # no validation data
             return

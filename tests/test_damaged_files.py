@@ -108,6 +108,7 @@ def test_config_file_damage_is_named(run, tmp_path, capsys, how, tiny_world):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "config.json" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err  # one line, as for every other file (no usage block)
 
 
 def test_config_gives_the_runs_options_as_defaults(run, tmp_path):
@@ -206,7 +207,8 @@ def test_eval_names_a_depth_map_that_does_not_fit(data, run, tmp_path, capsys, c
 
 
 @pytest.mark.parametrize("bad", [{"size": 5}, {"batch_size": None}, {"train_sequences": 3}, {"lr": "fast"},
-                                 {"augment_refs": "yes"}])
+                                 {"augment_refs": "yes"}, {"device": "tpu"}, {"aug": "wild"}, {"size": [65, 96]},
+                                 {"num_layers": 34}])
 def test_a_config_with_values_of_the_wrong_type_is_named(run, tmp_path, capsys, bad):
     import json
 
@@ -244,3 +246,98 @@ def test_metrics_json_says_how_it_was_measured(run, tmp_path, tiny_world):
     assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
                 "--vo-lengths", "2,4", "--align", "7dof"]) == 0
     assert json.loads((tmp_path / "e" / "metrics.json").read_text())["protocol"] == {"align": "7dof", "garg_crop": False}
+
+
+def test_a_config_that_is_a_folder_is_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli(["train", "--config", str(tmp_path), "--out", str(tmp_path / "r")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert str(tmp_path) in err and "Traceback" not in err and len(err.splitlines()) == 1, err
+
+
+def _damaged_inside(run: Path, tmp_path: Path, change) -> Path:
+    """A copy of the run whose last.pt has every key, one of them damaged inside."""
+    import torch
+
+    copy = Path(shutil.copytree(run, tmp_path / "copy"))
+    ckpt = torch.load(copy / "last.pt", weights_only=False)
+    change(ckpt)
+    torch.save(ckpt, copy / "last.pt")
+    return copy
+
+
+INSIDE = {  # each raised from inside the restore before (KeyError, AttributeError, TypeError, ValueError)
+    "no torch_rng": lambda c: c.pop("torch_rng"),
+    "no best_abs_rel": lambda c: c.pop("best_abs_rel"),
+    "options a list": lambda c: c.__setitem__("options", [1, 2]),
+    "aug_rng a string": lambda c: c.__setitem__("aug_rng", "x"),
+    "step a string": lambda c: c.__setitem__("step", "abc"),
+    "world_size a string": lambda c: c.__setitem__("world_size", "x"),
+}
+
+
+@pytest.mark.parametrize("name", INSIDE)
+def test_resume_names_a_checkpoint_damaged_inside(run, tmp_path, capsys, tiny_world, name):
+    copy = _damaged_inside(run, tmp_path, INSIDE[name])
+    assert cli(["train", "--data", str(tiny_world), "--out", str(copy), *TRAIN, "--steps", "2", "--resume"]) == 1
+    line = one_line_naming(capsys, str(copy / "last.pt"))
+    assert any(w in line for w in ("cannot be restored", "entry is a", "not an SC-Depth run checkpoint")), line
+
+
+@pytest.mark.parametrize("change, word", [(lambda c: c.__setitem__("options", [1]), "options"),
+                                          (lambda c: c["options"].__setitem__("num_layers", "x"), "num_layers"),
+                                          (lambda c: c["options"].__setitem__("size", "abc"), "size")])
+def test_eval_names_a_checkpoint_whose_options_are_damaged(run, tmp_path, capsys, tiny_world, change, word):
+    copy = _damaged_inside(run, tmp_path, change)
+    assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(copy / "last.pt"), "--out", str(tmp_path / "e"),
+                "--vo-lengths", "2,4"]) == 1
+    assert word in one_line_naming(capsys, "last.pt")
+
+
+def test_a_moved_run_folder_resumes(run, tmp_path, tiny_world):
+    moved = Path(shutil.copytree(run, tmp_path / "elsewhere"))
+    assert cli(["train", "--data", str(tiny_world), "--out", str(moved), *TRAIN, "--steps", "2", "--resume"]) == 0
+
+
+def test_eval_refuses_an_empty_test_split(data, run, tmp_path, capsys):
+    (data / "test.txt").write_text("\n")
+    assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e")]) == 1
+    assert "lists none" in one_line_naming(capsys, "test.txt")
+
+
+def test_a_damaged_png_is_named_before_libpng_speaks(tmp_path, capfd):
+    import cv2
+    import numpy as np
+
+    from integrations.world.layout import load_image
+
+    ok, buf = cv2.imencode(".png", np.random.default_rng(0).integers(0, 255, (32, 32, 3), dtype=np.uint8))
+    good = bytes(buf.tobytes())
+    (tmp_path / "ok.png").write_bytes(good)
+    assert load_image(tmp_path / "ok.png").shape == (32, 32, 3)
+    bad = bytearray(good)
+    bad[60:80] = bytes(20)  # inside the image data: its chunk's CRC no longer matches
+    for name, data in (("crc.png", bytes(bad)), ("cut.png", good[:100]), ("noend.png", good[:-12])):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ValueError, match=name):
+            load_image(tmp_path / name)
+    assert capfd.readouterr().err == ""  # libpng printed "libpng error: ..." lines before
+
+
+def test_the_depth_map_of_another_size_is_the_one_named(data, run, tmp_path, capsys):
+    import numpy as np
+
+    target = data / "seq_02" / "000000.npy"  # the first map: the others were blamed before
+    np.save(target, np.ones((32, 48), np.float32))
+    assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
+                "--vo-lengths", "2,4"]) == 1
+    assert f"{target} is 32x48" in one_line_naming(capsys, "000000.npy")
+
+
+def test_a_worker_error_is_the_readers_line_without_the_workers_traceback(data, tmp_path, capsys):
+    (data / "seq_00" / "000003.jpg").write_bytes(b"")
+    status = cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN, "--steps", "3", "--workers", "1"])
+    assert status == 1
+    line = one_line_naming(capsys, "000003.jpg")
+    assert "Original Traceback" not in line and "empty" in line

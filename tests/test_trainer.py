@@ -478,7 +478,7 @@ def test_pose_net_gets_imagenet_weights_whatever_the_depth_encoder(world, tmp_pa
         assert torch.equal(got, torch.cat([conv1, conv1], 1) / 2)  # ImageNet conv1, repeated and halved
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "synth"])
+@pytest.mark.parametrize("command", ["train", "eval", "synth", "ablate"])
 def test_every_option_shows_its_default_in_help(command, capsys):
     from integrations.sc_depth.__main__ import main as cli
 

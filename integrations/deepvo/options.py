@@ -29,7 +29,7 @@ class DeepVOOptions:
     data: str = option("", "SC-Depth-prepared folder with poses.txt (synthetic world or KITTI)", shown="required",
                        metavar="DIR")
     out: str = option("", "run folder (config.json, log.csv, val.csv, last.pt, best.pt)", shown="required",
-                      metavar="RUN")
+                      metavar="RUN", resumable=True)  # a moved or copied run folder resumes where it is
     aug: str = option("none", "augmentation: none, or augundo's colour + occlusion ops", choices=AUGS)
     steps: int = option(1000, "total optimisation steps", low=1, resumable=True)
     batch_size: int = option(4, "sub-sequences per step", low=1)

@@ -407,21 +407,24 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m integrations.sc_depth ablate", allow_abbrev=False,
         description="Leave-one-out ablation over augmentation codes (AugUndo supplement Table 2) and degree sweeps "
                     "(Fig. 2) on the SC-Depth trainer. Any other flag is a train option (--steps, --size, ...).")
-    p.add_argument("--data", help="SC-Depth-prepared folder (required unless --collect)")
-    p.add_argument("--out", help="ablation folder: runs/, results.csv, table.md, ablation.png (required unless --collect)")
+    p.add_argument("--data", help="SC-Depth-prepared folder (default: none; required unless --collect)")
+    p.add_argument("--out", help="ablation folder: runs/, results.csv, table.md, ablation.png (default: none; required unless "
+                   "--collect)")
     p.add_argument("--preset", default="kitti-mono", help="augundo preset (default: kitti-mono)")
     p.add_argument("--codes", default="all", help="codes to leave out one at a time: all (the preset's), none, or "
                    "FLP,ROT,... (default: all)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 for every variant (default: 3)")
     p.add_argument("--baselines", default="", help=f"comma list of {', '.join(BASELINES)} (default: none)")
-    p.add_argument("--sweep", default=None, metavar="CODE:v1,v2", help="degree sweep of one code, e.g. ROT:5,10,20")
+    p.add_argument("--sweep", default=None, metavar="CODE:v1,v2", help="degree sweep of one code, e.g. ROT:5,10,20 "
+                   "(default: none)")
     p.add_argument("--jobs", type=int, default=1, help="trainings at once, as subprocesses splitting the CPU threads "
                    "(default: 1, in this process)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads in all (default: os.cpu_count())")
-    p.add_argument("--dry-run", action="store_true", help="print one train+eval command line per run instead")
+    p.add_argument("--dry-run", action="store_true", help="print one train+eval command line per run "
+                   "instead (default: off)")
     p.add_argument("--python", default="python", help="interpreter in the --dry-run lines (default: python)")
     p.add_argument("--collect", metavar="OUT", default=None, help="only rebuild results.csv, table.md and the pictures "
-                   "from OUT's finished run folders")
+                   "from OUT's finished run folders (default: off: plan and run)")
     p.add_argument("--vo-lengths", default="10,20,40,60,80", help="eval: odometry segment lengths in metres "
                    "(default: 10,20,40,60,80, for the synthetic world's short sequences)")
     p.add_argument("--eval-sequences", default=None, help="eval: sequences (default: the data's test.txt)")

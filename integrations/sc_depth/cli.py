@@ -25,9 +25,19 @@ def user_errors_as_one_line(work: Callable[[], object]) -> int:
     try:
         work()
     except USER_ERRORS as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return 1
     return 0
+
+
+def one_line(e: BaseException) -> str:
+    """The message of ``e``; for an error a DataLoader worker raised (``--workers N``), which PyTorch
+    re-raises with the worker's whole traceback in its message, the original message alone."""
+    text = str(e)
+    if text.startswith("Caught ") and "Original Traceback" in text:
+        last = text.strip().splitlines()[-1]  # "ValueError: <the reader's message>"
+        text = last.split(": ", 1)[1] if last.startswith(type(e).__name__ + ": ") else last
+    return text
 
 
 def prepare_run(opts: TrainOptions) -> None:

@@ -52,11 +52,17 @@ def find_checkpoint(path: str | Path) -> Path:
 def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseResNet, dict]:
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
     opts = ckpt.get("options", {})
+    if not isinstance(opts, dict):
+        raise ValueError(f"{path}: its 'options' entry is a {type(opts).__name__}, not a run's options: "
+                         f"the file is damaged or not an SC-Depth checkpoint")
     if ckpt.get("channels"):  # an `export --shrink` file: the shrunk networks
         from .pruning.shrink import build_networks
 
         return (*build_networks(ckpt, device), opts)
-    depth_net = DispResNet(int(opts.get("num_layers", 18))).to(device)
+    layers = opts.get("num_layers", 18)
+    if layers not in (18, 50) or isinstance(layers, bool):
+        raise ValueError(f"{path}: its options say num_layers {layers!r}; SC-Depth's depth encoder is ResNet 18 or 50")
+    depth_net = DispResNet(int(layers)).to(device)
     pose_net = PoseResNet(18).to(device)
     load_weights(depth_net, ckpt["depth_net"], path, "depth_net")
     load_weights(pose_net, ckpt["pose_net"], path, "pose_net")
@@ -128,9 +134,16 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     if align not in ALIGNS:
         raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
     dev = torch.device(device)
-    depth_net, pose_net, opts = load_networks(find_checkpoint(checkpoint), dev)
-    size = tuple(size or opts.get("size") or (128, 416))
+    ckpt_path = find_checkpoint(checkpoint)
+    depth_net, pose_net, opts = load_networks(ckpt_path, dev)
+    if size is None:
+        size = opts.get("size") or (128, 416)
+        if not (isinstance(size, (list, tuple)) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
+            raise ValueError(f"{ckpt_path}: its options say size {size!r}, not two positive ints (H, W); pass --size HxW")
+    size = tuple(size)
     names = sequences or read_split(data, "test")
+    if not names:
+        raise ValueError(f"no sequences to evaluate: {Path(data) / 'test.txt'} lists none (pass --sequences)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     all_gt, all_pred, odometry = [], [], {}
@@ -193,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     p = build_parser()
     a = p.parse_args(argv)
+    if a.tta < 0:
+        p.error(f"--tta must be >= 0 (0 or 1: off), got {a.tta}")
     try:
         result = evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.size, a.garg_crop, a.device,
                           align=a.align, tta=a.tta, tta_aug=a.tta_aug)

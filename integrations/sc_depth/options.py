@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import types
 import typing
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import csv_arg, size_arg, yes_no_arg
+from ..args import check_size, csv_arg, size_arg, yes_no_arg
 from .pruning.projections import METHODS as PRUNE_METHODS
 
 __all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "train_options", "parse_size",
@@ -57,7 +58,7 @@ class TrainOptions:
 
     data: str = option("", "SC-Depth-prepared folder (synthetic world or KITTI)", shown="required", metavar="DIR")
     out: str = option("", "run folder (config.json, log.csv, val.csv, last.pt, best.pt)", shown="required",
-                      metavar="RUN")
+                      metavar="RUN", resumable=True)  # a moved or copied run folder resumes where it is
     aug: str = option("augundo", "augmentation mode", choices=AUG_MODES)
     preset: str = option("kitti-mono", "augundo preset for naive/augundo")
     disable: list[str] = option(help="paper codes to disable, e.g. ROT,TRN", factory=list, type=csv_arg,
@@ -171,15 +172,26 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
         raise FileNotFoundError(f"{p}: no such config file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"{p}: not a JSON config file ({e})") from None
+    except OSError as e:  # a folder, no permission
+        raise ValueError(f"{p}: cannot read the config file ({e.strerror or type(e).__name__})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{p}: a config file must hold a JSON object of options, got {type(data).__name__}")
     unknown = sorted(set(data) - {f.name for f in fields(cls)})
     if unknown:
         raise ValueError(f"{p}: unknown options {', '.join(unknown)}{hint}")
     hints = typing.get_type_hints(cls)
+    meta = {f.name: f.metadata for f in fields(cls)}
     for key, value in data.items():
         if not _fits(value, hints[key]):
             raise ValueError(f"{p}: option {key!r} must be {_describe(hints[key])}, got {json.dumps(value)}")
+        if meta[key].get("type") is size_arg and value is not None:
+            try:
+                check_size(tuple(value))
+            except ValueError as e:
+                raise ValueError(f"{p}: option {key!r}: {e}") from None
+        choices = meta[key].get("choices")
+        if choices is not None and value is not None and value not in choices:  # argparse checks only flags
+            raise ValueError(f"{p}: option {key!r} must be one of {', '.join(map(str, choices))}, got {json.dumps(value)}")
     data = {**(legacy or {}), **data}
     if "size" in data:
         data["size"] = tuple(data["size"])
@@ -288,14 +300,15 @@ def parse_options(cls: type, argv: list[str], build: Callable[..., argparse.Argu
     if known.config:
         try:
             defaults = read(known.config)
-        except (FileNotFoundError, ValueError) as e:
-            build().error(f"--config: {e}")
+        except (FileNotFoundError, ValueError) as e:  # a file's problem: one line, as for every file read
+            print(f"{build().prog}: error: --config: {e}", file=sys.stderr)
+            sys.exit(2)
         defaults = {k: v for k, v in defaults.items() if k not in ("resume", "out")}  # a new run of the same setup
     parser = build(defaults)
     opts = options_from_flags(cls, parser, argv)
     problems = check(opts)
     if problems:
-        parser.error("; ".join(problems))
+        parser.error("; ".join(problems) + (f" (defaults from --config {known.config})" if known.config else ""))
     return opts
 
 

@@ -166,6 +166,12 @@ class CsvLog:
                 csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
 
 
+def _damaged(path: Path, what: str, e: Exception) -> ValueError:
+    first = str(e).strip().splitlines()
+    return ValueError(f"{path}: its {what} cannot be restored ({type(e).__name__}: {first[0] if first else ''}): "
+                      f"the file is damaged or not this trainer's last.pt")
+
+
 class Checkpoints:
     """``last.pt`` / ``best.pt`` of one run: weights, optimiser, step, best abs_rel, every rank's RNG states.
 
@@ -214,13 +220,19 @@ class Checkpoints:
                 ``resumable`` ones; an option missing from an older file counts as its default), or it
                 was written by another number of processes.
         """
-        keys = (*self.nets, "optimizer", "step", "options", "aug_rng", *self.extras)
+        keys = (*self.nets, "optimizer", "step", "best_abs_rel", "options", "aug_rng", "torch_rng", *self.extras)
         ckpt = read_checkpoint(path, keys)
+        if not isinstance(ckpt["options"], dict):
+            raise ValueError(f"{path}: its 'options' entry is a {type(ckpt['options']).__name__}, not the run's "
+                             f"options: the file is damaged or not this trainer's last.pt")
         changed = sorted(k for k, v in self.options.items()
                          if k not in resumable and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
-        world_size = int(ckpt.get("world_size", 1))
+        try:
+            world_size = int(ckpt.get("world_size", 1))
+        except (TypeError, ValueError) as e:
+            raise _damaged(path, "'world_size' entry", e) from None
         if world_size != self.dp.world_size:
             raise ValueError(f"--resume: {path} was written by {world_size} process(es), this run has "
                              f"{self.dp.world_size}")
@@ -230,16 +242,21 @@ class Checkpoints:
             self.optimizer.load_state_dict(ckpt["optimizer"])
         except (ValueError, KeyError, TypeError, RuntimeError) as e:
             raise ValueError(f"{path}: its optimizer state does not fit this run ({type(e).__name__}: {e})") from None
-        for k, extra in self.extras.items():
-            extra.load_state_dict(ckpt[k])
-        for k, extra in self.optional.items():
-            if k in ckpt:
+        for k, extra in {**self.extras, **{k: e for k, e in self.optional.items() if k in ckpt}}.items():
+            try:  # an extra's own ValueError (e.g. the pruning schedule) already says what is wrong
                 extra.load_state_dict(ckpt[k])
-        pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
-        set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
-        if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
-        return int(ckpt["step"]), float(ckpt["best_abs_rel"])
+            except (KeyError, TypeError, AttributeError, IndexError, RuntimeError) as e:
+                raise _damaged(path, f"{k!r} entry", e) from None
+        what = "RNG states"
+        try:  # plain objects: a damaged one must name the file, not raise from inside torch
+            pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
+            set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
+            if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+            what = "step and best abs_rel"
+            return int(ckpt["step"]), float(ckpt["best_abs_rel"])
+        except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
+            raise _damaged(path, what, e) from None
 
 
 def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_layers: int) -> None:

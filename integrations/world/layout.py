@@ -19,6 +19,7 @@ nearest neighbour (never mixing depths across an edge; 0 stays "invalid").
 from __future__ import annotations
 
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,10 +181,35 @@ def load_image(path: Path) -> np.ndarray:
         raise ValueError(f"cannot read image {path}: the file is empty")
     if path.suffix.lower() in (".jpg", ".jpeg") and data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-64:]:
         raise ValueError(f"cannot read image {path}: truncated JPEG (no end-of-image marker)")
+    if data[:8] == _PNG_SIGNATURE:
+        problem = _png_problem(data)
+        if problem:  # found here, before libpng prints its own lines on stderr
+            raise ValueError(f"cannot read image {path}: {problem}")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         raise ValueError(f"cannot read image {path} (truncated or not an image)")
     return image[..., ::-1]
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_problem(data: bytes) -> str | None:
+    """What is wrong with a PNG's chunk structure (a chunk cut short, a CRC that does not match, no
+    IEND), or None. Each chunk is length (4 bytes), type (4), data, CRC-32 of type + data (4)."""
+    pos = len(_PNG_SIGNATURE)
+    while pos + 8 <= len(data):
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 8 + length
+        if end + 4 > len(data):
+            return f"truncated PNG (its {kind.decode('latin-1')!r} chunk is cut short)"
+        if zlib.crc32(data[pos + 4:end]) != int.from_bytes(data[end:end + 4], "big"):
+            return f"damaged PNG (the CRC of its {kind.decode('latin-1')!r} chunk does not match)"
+        if kind == b"IEND":
+            return None
+        pos = end + 4
+    return "truncated PNG (no IEND chunk)"
 
 
 def load_depth(path: Path) -> np.ndarray:
@@ -296,6 +322,23 @@ class TripletDataset(Dataset):
         return item
 
 
+def _common_depth_shape(paths: list[Path]) -> tuple[int, int]:
+    """The (H, W) most of the depth maps have (ties: the earliest), from the .npy headers alone; a map
+    whose header cannot be read is left to :func:`load_depth`, which names it when it is loaded."""
+    shapes: dict[tuple[int, int], int] = {}
+    for p in paths:
+        try:
+            shape = np.load(p, mmap_mode="r", allow_pickle=False).shape
+        except (OSError, ValueError, EOFError):
+            continue
+        shape = shape[1:] if len(shape) == 3 and shape[0] == 1 else shape
+        if len(shape) == 2:
+            shapes[shape] = shapes.get(shape, 0) + 1
+    if not shapes:
+        return load_depth(paths[0]).shape  # raises, naming the file
+    return max(shapes, key=shapes.get)  # dicts keep insertion order: ties go to the earliest
+
+
 class FrameDataset(Dataset):
     """Single frames of one scene, in order (for depth evaluation and for chaining visual odometry).
 
@@ -314,9 +357,9 @@ class FrameDataset(Dataset):
         self.size = check_size(size)
         self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
         self.native_depth = native_depth
-        self._depth_shape = None  # the sequence's depth-map size, from its first map (batches stack them)
+        self._depth_shape = None  # the sequence's depth-map size (batches stack them): that of most maps
         if self.sequence.depth is not None and native_depth:
-            self._depth_shape = load_depth(self.sequence.depth[0]).shape
+            self._depth_shape = _common_depth_shape(self.sequence.depth)
 
     def __len__(self) -> int:
         return len(self.sequence)
@@ -333,7 +376,7 @@ class FrameDataset(Dataset):
             depth = load_depth(seq.depth[index])
             if self._depth_shape is not None and depth.shape != self._depth_shape:
                 raise ValueError(f"depth {seq.depth[index]} is {depth.shape[0]}x{depth.shape[1]}, but the sequence's "
-                                 f"first map ({seq.depth[0].name}) is {self._depth_shape[0]}x{self._depth_shape[1]}")
+                                 f"other maps are {self._depth_shape[0]}x{self._depth_shape[1]}")
             item["depth"] = depth_tensor(depth, None if self.native_depth else self.size)
         if seq.poses is not None:
             item["pose"] = torch.from_numpy(seq.poses[index]).float()

@@ -14,7 +14,6 @@ from __future__ import annotations
 import secrets
 from collections.abc import Mapping, Sequence
 
-import numpy as np
 import torch
 
 from ._checks import check_batch, check_extra
@@ -26,6 +25,7 @@ from .transforms import (
     Params,
     PointTransform,
     Transform,
+    is_flag,
     is_integer,
 )
 
@@ -51,7 +51,7 @@ def _check_options(image_padding: str, scale_depth: bool, extra: Mapping[str, st
                    sparse_collisions: str) -> dict[str, str]:
     if image_padding not in _PADDINGS:
         raise ValueError(f"image_padding must be one of {_PADDINGS}, got {image_padding!r}")
-    if not isinstance(scale_depth, (bool, np.bool_)):
+    if not is_flag(scale_depth):
         raise TypeError(f"scale_depth must be True or False, got {scale_depth!r}")
     if sparse_collisions not in COLLISIONS:
         raise ValueError(f"sparse_collisions must be one of {COLLISIONS}, got {sparse_collisions!r}")

@@ -14,12 +14,11 @@ from collections.abc import Mapping
 from dataclasses import InitVar, dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 
 from . import _functional as Fn
 from ._checks import check_values
-from .transforms import TRANSFORMS, GeometricTransform, is_integer
+from .transforms import TRANSFORMS, GeometricTransform, is_flag, is_integer
 
 KINDS = ("image", "depth", "label", "sparse")
 COLLISIONS = ("neighbour", "drop")
@@ -249,7 +248,7 @@ class Record:
     def _scale_depth_flag(self, scale_depth: object) -> bool:
         if scale_depth is None:
             return bool(self.options["scale_depth"])
-        if not isinstance(scale_depth, (bool, np.bool_)):
+        if not is_flag(scale_depth):
             raise TypeError(f"scale_depth must be True, False or None, got {scale_depth!r}")
         return bool(scale_depth)
 
@@ -292,9 +291,8 @@ class Record:
         """
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-        if isinstance(tensor, torch.Tensor) and (kind == "label" or tensor.is_floating_point()):
-            name = f"{kind} map" if kind in ("depth", "sparse") else kind
-            check_values(name, tensor, kind)  # the pipeline's rule for its extra keys
+        if isinstance(tensor, torch.Tensor) and tensor.is_floating_point():  # labels may hold anything
+            check_values(f"{kind} map" if kind in ("depth", "sparse") else kind, tensor, kind)  # as for extra keys
         return self._apply(tensor, kind)
 
     def _apply(self, x: torch.Tensor, kind: str, owned: bool = False) -> torch.Tensor:

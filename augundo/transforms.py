@@ -43,6 +43,18 @@ def is_integer(x: object) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
 
 
+def is_flag(x: object) -> bool:
+    """A bool: Python's and numpy's."""
+    return isinstance(x, (bool, np.bool_))
+
+
+def _odd_size_problem(size: object) -> str | None:
+    """What is wrong with a patch size (an odd positive int), or None."""
+    if not is_integer(size) or size < 1 or size % 2 == 0:
+        return f"size must be an odd positive int, got {size!r}"
+    return None
+
+
 def _check_p(p: float) -> float:
     if not is_number(p) or not 0.0 <= float(p) <= 1.0:
         raise ValueError(f"p must be a number in [0, 1], got {p!r}")
@@ -300,8 +312,9 @@ class PatchRemoval(ImageTransform):
     domain = (0.0, 1.0)
 
     def __init__(self, density: tuple[float, float] = (0.001, 0.005), size: int = 5, p: float = 0.5) -> None:
-        if not is_integer(size) or size < 1 or size % 2 == 0:
-            raise ValueError(f"size must be an odd positive int, got {size!r}")
+        problem = _odd_size_problem(size)
+        if problem:
+            raise ValueError(problem)
         super().__init__(self._domain_range("density", density), p)
         self.size = int(size)
 
@@ -330,8 +343,7 @@ class PatchRemoval(ImageTransform):
 
     @classmethod
     def check_settings(cls, settings: Mapping[str, Any]) -> str | None:
-        size = settings.get("size")
-        if set(settings) != {"size"} or isinstance(size, bool) or not isinstance(size, int) or size < 1 or size % 2 == 0:
+        if set(settings) != {"size"} or _odd_size_problem(settings["size"]):
             return f"settings must be {{'size': an odd positive int}}, got {dict(settings)!r}"
         return None
 

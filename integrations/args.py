@@ -6,13 +6,16 @@ and exits with status 2.
 from __future__ import annotations
 
 import argparse
+import numbers
 
 __all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "yes_no_arg"]
 
 
 def check_size(size: tuple[int, int]) -> None:
-    """ValueError naming ``size`` unless both sides are positive multiples of 32 (the ResNet's stride)."""
+    """ValueError naming ``size`` unless it is two integers, positive multiples of 32 (the ResNet's stride)."""
     h, w = size
+    if not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (h, w)):
+        raise ValueError(f"size must be two integers (H, W), got {h!r}x{w!r}")
     if h <= 0 or w <= 0 or h % 32 or w % 32:
         raise ValueError(f"size must be positive multiples of 32 (the depth network downsamples 32x), got {h}x{w}")
 

@@ -287,7 +287,8 @@ def test_resume_names_a_checkpoint_damaged_inside(run, tmp_path, capsys, tiny_wo
 
 @pytest.mark.parametrize("change, word", [(lambda c: c.__setitem__("options", [1]), "options"),
                                           (lambda c: c["options"].__setitem__("num_layers", "x"), "num_layers"),
-                                          (lambda c: c["options"].__setitem__("size", "abc"), "size")])
+                                          (lambda c: c["options"].__setitem__("size", "abc"), "size"),
+                                          (lambda c: c["options"].__setitem__("size", [64.0, 96.0]), "size")])
 def test_eval_names_a_checkpoint_whose_options_are_damaged(run, tmp_path, capsys, tiny_world, change, word):
     copy = _damaged_inside(run, tmp_path, change)
     assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(copy / "last.pt"), "--out", str(tmp_path / "e"),
@@ -296,14 +297,25 @@ def test_eval_names_a_checkpoint_whose_options_are_damaged(run, tmp_path, capsys
 
 
 def test_a_moved_run_folder_resumes(run, tmp_path, tiny_world):
+    import csv
+
     moved = Path(shutil.copytree(run, tmp_path / "elsewhere"))
     assert cli(["train", "--data", str(tiny_world), "--out", str(moved), *TRAIN, "--steps", "2", "--resume"]) == 0
+    with (run / "log.csv").open() as f:
+        before = list(csv.DictReader(f))
+    with (moved / "log.csv").open() as f:
+        after = list(csv.DictReader(f))
+    assert [r["step"] for r in after] == ["1", "2"] and after[0] == before[0]  # went on from step 1, not afresh
 
 
-def test_eval_refuses_an_empty_test_split(data, run, tmp_path, capsys):
-    (data / "test.txt").write_text("\n")
+def test_every_eval_refuses_an_empty_test_split(data, run, tmp_path, capsys):
+    from integrations.geometric_vo.__main__ import main as geometric_vo
+
+    (data / "test.txt").write_text("\n")  # exited 0 with empty metrics before
     assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e")]) == 1
-    assert "lists none" in one_line_naming(capsys, "test.txt")
+    assert "lists no scene" in one_line_naming(capsys, "test.txt")
+    assert geometric_vo(["eval", "--data", str(data), "--out", str(tmp_path / "g")]) == 1
+    assert "lists no scene" in one_line_naming(capsys, "test.txt")
 
 
 def test_a_damaged_png_is_named_before_libpng_speaks(tmp_path, capfd):

@@ -65,7 +65,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     path = find_checkpoint(checkpoint)
     net, opts = load_network(path, dev)
     size = tuple(opts["size"])
-    names = sequences or read_split(data, "test")
+    names = sequences or read_split(data, "test", required=True)
     trajectories = {}
     for name in names:
         seq = read_sequence(Path(data) / name)

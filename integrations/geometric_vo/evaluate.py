@@ -40,7 +40,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("scale", "7dof"),
              settings: VOSettings = VOSettings(), size: tuple[int, int] | None = None) -> dict:
     """Run the VO over every sequence and write EVAL/; returns the metrics dict."""
-    names = sequences or read_split(data, "test")
+    names = sequences or read_split(data, "test", required=True)
     trajectories, pairs, seconds = {}, {}, {}
     for name in names:
         seq = read_sequence(Path(data) / name)

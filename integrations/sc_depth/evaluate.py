@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import csv_arg, int_list_arg, size_arg
+from ..args import check_size, csv_arg, int_list_arg, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
@@ -60,7 +60,7 @@ def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseRes
 
         return (*build_networks(ckpt, device), opts)
     layers = opts.get("num_layers", 18)
-    if layers not in (18, 50) or isinstance(layers, bool):
+    if layers not in (18, 50):
         raise ValueError(f"{path}: its options say num_layers {layers!r}; SC-Depth's depth encoder is ResNet 18 or 50")
     depth_net = DispResNet(int(layers)).to(device)
     pose_net = PoseResNet(18).to(device)
@@ -138,12 +138,12 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     depth_net, pose_net, opts = load_networks(ckpt_path, dev)
     if size is None:
         size = opts.get("size") or (128, 416)
-        if not (isinstance(size, (list, tuple)) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
-            raise ValueError(f"{ckpt_path}: its options say size {size!r}, not two positive ints (H, W); pass --size HxW")
+        try:
+            check_size(size)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{ckpt_path}: its options say size {size!r} ({e}); pass --size HxW") from None
     size = tuple(size)
-    names = sequences or read_split(data, "test")
-    if not names:
-        raise ValueError(f"no sequences to evaluate: {Path(data) / 'test.txt'} lists none (pass --sequences)")
+    names = sequences or read_split(data, "test", required=True)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     all_gt, all_pred, odometry = [], [], {}

@@ -184,18 +184,16 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
     for key, value in data.items():
         if not _fits(value, hints[key]):
             raise ValueError(f"{p}: option {key!r} must be {_describe(hints[key])}, got {json.dumps(value)}")
-        if meta[key].get("type") is size_arg and value is not None:
+        if meta[key].get("type") is size_arg and value is not None:  # JSON has lists: the field's tuple
             try:
-                check_size(tuple(value))
+                check_size(value)
             except ValueError as e:
                 raise ValueError(f"{p}: option {key!r}: {e}") from None
+            data[key] = tuple(value)
         choices = meta[key].get("choices")
         if choices is not None and value is not None and value not in choices:  # argparse checks only flags
             raise ValueError(f"{p}: option {key!r} must be one of {', '.join(map(str, choices))}, got {json.dumps(value)}")
-    data = {**(legacy or {}), **data}
-    if "size" in data:
-        data["size"] = tuple(data["size"])
-    return data
+    return {**(legacy or {}), **data}
 
 
 def _fits(value: Any, hint: Any) -> bool:

@@ -71,15 +71,19 @@ def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) ->
     return ckpt
 
 
+def _first_line(e: Exception) -> str:
+    """``Type: first line of the message`` (``...`` when it has more lines)."""
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0] if lines else ''}{' ...' if len(lines) > 1 else ''}"
+
+
 def load_weights(net: torch.nn.Module, state: object, path: Path | str, key: str) -> None:
     """``net.load_state_dict(state)``; ValueError naming the file and entry when the weights do not fit
     (a checkpoint of another network, or one with the right keys and the wrong contents)."""
     try:
         net.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError, KeyError, ValueError) as e:
-        first = str(e).strip().splitlines()
-        raise ValueError(f"{path}: its {key!r} weights do not fit the network "
-                         f"({type(e).__name__}: {first[0] if first else ''}{' ...' if len(first) > 1 else ''})") from None
+        raise ValueError(f"{path}: its {key!r} weights do not fit the network ({_first_line(e)})") from None
 
 
 def rng_states(generator: torch.Generator) -> dict:
@@ -167,8 +171,7 @@ class CsvLog:
 
 
 def _damaged(path: Path, what: str, e: Exception) -> ValueError:
-    first = str(e).strip().splitlines()
-    return ValueError(f"{path}: its {what} cannot be restored ({type(e).__name__}: {first[0] if first else ''}): "
+    return ValueError(f"{path}: its {what} cannot be restored ({_first_line(e)}): "
                       f"the file is damaged or not this trainer's last.pt")
 
 
@@ -247,16 +250,18 @@ class Checkpoints:
                 extra.load_state_dict(ckpt[k])
             except (KeyError, TypeError, AttributeError, IndexError, RuntimeError) as e:
                 raise _damaged(path, f"{k!r} entry", e) from None
-        what = "RNG states"
+        damage = (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError)
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
             set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
             if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
                 torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
-            what = "step and best abs_rel"
+        except damage as e:
+            raise _damaged(path, "RNG states", e) from None
+        try:
             return int(ckpt["step"]), float(ckpt["best_abs_rel"])
-        except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
-            raise _damaged(path, what, e) from None
+        except damage as e:
+            raise _damaged(path, "step and best abs_rel", e) from None
 
 
 def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_layers: int) -> None:

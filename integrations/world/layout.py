@@ -54,16 +54,20 @@ def _read_text(path: Path, what: str) -> str:
         raise ValueError(f"{path}: not a text file (expected {what})") from None
 
 
-def read_split(root: str | Path, split: str) -> list[str]:
+def read_split(root: str | Path, split: str, required: bool = False) -> list[str]:
     """Scene names listed in ``root/<split>.txt`` (blank lines skipped).
 
     Raises:
         FileNotFoundError: naming the split file if it is missing.
+        ValueError: with ``required``, naming the split file if it lists no scene.
     """
     path = Path(root) / f"{split}.txt"
     if not path.is_file():
         raise FileNotFoundError(f"split file {path} not found (expected one scene folder name a line)")
-    return [line.strip() for line in _read_text(path, "one scene folder name a line").splitlines() if line.strip()]
+    names = [line.strip() for line in _read_text(path, "one scene folder name a line").splitlines() if line.strip()]
+    if required and not names:
+        raise ValueError(f"split file {path} lists no scene folders (expected one name a line)")
+    return names
 
 
 @dataclass(frozen=True)
@@ -260,10 +264,9 @@ def depth_tensor(depth: np.ndarray, size: tuple[int, int] | None) -> torch.Tenso
 def _sequences(root: Path, split: str, sequences: list[str] | None, max_frames: int | None) -> list[Sequence]:
     if max_frames is not None and max_frames < 3:
         raise ValueError(f"max_frames must be >= 3 (a triplet needs t-1, t, t+1), got {max_frames}")
-    names = read_split(root, split) if sequences is None else list(sequences)
+    names = read_split(root, split, required=True) if sequences is None else list(sequences)
     if not names:
-        raise ValueError(f"no sequences chosen: {root / (split + '.txt')} is empty (expected one scene folder name "
-                         "a line) and no sequences were given")
+        raise ValueError(f"no sequences chosen (an empty list was given instead of {root / (split + '.txt')})")
     if sequences is None:
         for name in names:
             if not (root / name).is_dir():

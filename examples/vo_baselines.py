@@ -40,7 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.args import csv_arg, int_list_arg, size_arg  # noqa: E402
+from integrations.args import csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=size_arg, default=(64, 224), metavar="HxW", help="frame size")
     p.add_argument("--train-sequences", type=csv_arg, default=["seq_00"], metavar="A", help="the training sequence")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="frames of it (None: all)")
-    p.add_argument("--vo-lengths", type=int_list_arg, default=(10, 20, 40, 60, 80), metavar="L1,L2",
+    p.add_argument("--vo-lengths", type=length_list_arg, default=(10, 20, 40, 60, 80), metavar="L1,L2",
                    help="KITTI segment lengths, metres")
     p.add_argument("--align", choices=("scale", "7dof"), default="scale", help="alignment of the table")
     p.add_argument("--deepvo-width", type=float, default=0.25, help="DeepVO --width (channels of Table I x this)")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import numbers
 
-__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "yes_no_arg"]
+__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "length_list_arg", "yes_no_arg"]
 
 
 def check_size(size: tuple[int, int]) -> None:
@@ -49,6 +49,14 @@ def int_list_arg(text: str) -> tuple[int, ...]:
         return tuple(int(t) for t in csv_arg(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def length_list_arg(text: str) -> tuple[int, ...]:
+    """``"10,20,40"`` -> ``(10, 20, 40)``: odometry segment lengths, at least one, each a positive integer."""
+    lengths = int_list_arg(text)
+    if not lengths or min(lengths) <= 0:
+        raise argparse.ArgumentTypeError(f"expected one or more positive integers (metres), got {text!r}")
+    return lengths
 
 
 def yes_no_arg(text: str) -> bool:

@@ -1,7 +1,8 @@
-"""The ``python -m integrations.X COMMAND`` dispatcher of the baselines (DeepVO, the geometric VO).
+"""The ``python -m integrations.X COMMAND`` dispatcher (SC-Depth, DeepVO, the geometric VO).
 
-Each command lives in its own module exposing ``main(argv) -> int``; the module is imported lazily,
-as in ``python -m integrations.sc_depth``.
+Each command lives in its own module exposing ``main(argv) -> int``, or the function named after a
+colon (``"module:function"``); the module is imported lazily, so that a command does not pay for
+importing the others (``synth`` does not import the trainer).
 """
 from __future__ import annotations
 
@@ -28,4 +29,5 @@ def dispatch(prog: str, commands: dict[str, tuple[str, str]], argv: list[str]) -
     if name not in commands:
         print(f"error: unknown command {name!r}\n\n{_usage(prog, commands)}", file=sys.stderr)
         return 2
-    return int(importlib.import_module(commands[name][0]).main(rest) or 0)
+    module, _, function = commands[name][0].partition(":")
+    return int(getattr(importlib.import_module(module), function or "main")(rest) or 0)

@@ -128,9 +128,10 @@ def test_finished_runs_trained_with_other_options_are_not_reused(done, tiny_worl
 
 def test_plan_removes_repeats_and_collect_keeps_the_plan_order():
     assert ablate.parse_sweep("ROT:10,10,5") == [("ROT", 10.0), ("ROT", 5.0)]
-    rows = [{"variant": v, "seed": 0} for v in ("ROT=5", "-FLP", "none", "ROT=10", "all", "-BRI", "standard")]
+    rows = [{"variant": v, "seed": 0} for v in ("ROT=5", "naive", "-FLP", "none", "ROT=10", "all", "-BRI", "standard")]
     order = sorted(rows, key=lambda r: ablate._row_order(r, ["BRI", "CON", "FLP"]))
-    assert [r["variant"] for r in order] == ["all", "-BRI", "-FLP", "standard", "none", "ROT=5", "ROT=10"]
+    assert [r["variant"] for r in order] == ["all", "-BRI", "-FLP", *ablate.BASELINES, "ROT=5", "ROT=10"]
+    assert [v.label for v in ablate.plan(["BRI"], list(ablate.BASELINES), [])] == ["all", "-BRI", *ablate.BASELINES]
 
 
 def test_eval_runs_on_the_training_device(tiny_world, tmp_path, capsys):

@@ -183,6 +183,19 @@ def test_resume_keeps_the_rows_up_to_the_checkpoint(tmp_path):
     assert log.read_text().splitlines() == ["step,loss", "1,0.5", "2,0.4"]
 
 
+def test_a_row_cut_by_a_crash_is_not_kept(tmp_path):
+    from integrations.sc_depth.runfiles import CsvLog, last_step
+
+    log = tmp_path / "log.csv"
+    log.write_text("step,loss\n1,0.5\n2,0.4\n1")  # the crash cut "13,0.3" inside its step: it read as step 1
+    assert last_step(log) == 2
+    CsvLog(log, True, ["step", "loss"]).truncate_after(2)
+    assert log.read_text().splitlines() == ["step,loss", "1,0.5", "2,0.4"]
+    log.write_text("step,loss\n1,0.5\n2,0.4\n3,0.2")  # cut inside its last value ("0.25")
+    CsvLog(log, True, ["step", "loss"]).truncate_after(5)
+    assert log.read_text().splitlines() == ["step,loss", "1,0.5", "2,0.4"]
+
+
 # ------------------------------------------------------------------ damage of the right kind but the wrong contents
 
 
@@ -353,3 +366,17 @@ def test_a_worker_error_is_the_readers_line_without_the_workers_traceback(data, 
     assert status == 1
     line = one_line_naming(capsys, "000003.jpg")
     assert "Original Traceback" not in line and "empty" in line
+
+
+@pytest.mark.parametrize("lengths", [",", "", "10,0", "-5"])
+def test_vo_lengths_must_name_a_positive_length(lengths, capsys):
+    """Before, an empty list ran the whole evaluation and only warned that no segment fitted."""
+    from integrations.sc_depth import ablate
+    from integrations.sc_depth.evaluate import build_parser
+
+    for parse in (build_parser().parse_args, ablate.build_parser().parse_known_args):
+        with pytest.raises(SystemExit) as stop:
+            parse(["--data", "d", "--checkpoint", "c", "--out", "o", "--vo-lengths", lengths])
+        assert stop.value.code == 2 and "positive integers" in capsys.readouterr().err
+    assert build_parser().parse_args(["--data", "d", "--checkpoint", "c", "--out", "o",
+                                      "--vo-lengths", "5, 10"]).vo_lengths == (5, 10)

@@ -253,6 +253,16 @@ def test_cli_through_the_dispatcher(tmp_path: Path) -> None:
     assert len(list((tmp_path / "w" / "seq_00").glob("*.jpg"))) == 3
 
 
+def test_usage_names_the_command_it_was_called_as(capsys) -> None:
+    from integrations.sc_depth.__main__ import main
+
+    for run, prog in ((lambda a: main(["synth", *a]), "python -m integrations.sc_depth synth"),
+                      (world.main, "python -m integrations.world")):
+        with pytest.raises(SystemExit):
+            run(["--help"])
+        assert capsys.readouterr().out.startswith(f"usage: {prog} [-h] --out DIR")
+
+
 # --------------------------------------------------------------------------- speed
 
 

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..args import length_list_arg
 from ..loop import clear_unresumable
 from .runfiles import last_step
 from .stats import trapped, trapped_count
@@ -372,16 +373,15 @@ def collect(out: str | Path, codes: list[str] | None = None) -> list[dict]:
 
 def _row_order(row: dict, codes: list[str]) -> tuple:
     """The table's order (collect sees the runs, not the plan): the full preset, leave-one-out in the
-    preset's code order, the baselines as standard, naive, none, then the sweep by code and numeric
-    degree, and any other label last; seeds in order within each."""
+    preset's code order, the baselines in ``BASELINES`` order (standard, none, naive), then the sweep by code and
+    numeric degree, and any other label last; seeds in order within each."""
     v = row["variant"]
-    baselines = {"standard": 2, "naive": 3, "none": 4}
     if v == "all":
         key: tuple = (0,)
     elif v.startswith("-"):
         key = (1, codes.index(v[1:]) if v[1:] in codes else len(codes), v)
-    elif v in baselines:
-        key = (baselines[v],)
+    elif v in BASELINES:
+        key = (2, BASELINES.index(v))
     else:
         code, _, value = v.partition("=")
         try:
@@ -401,6 +401,11 @@ def _codes_from_config(runs: Path) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------ the command
+
+def _lengths_text(text: str) -> str:
+    """``--vo-lengths``, checked here (one or more positive integers) and passed on to eval as text."""
+    return ",".join(str(n) for n in length_list_arg(text))
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -425,7 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--python", default="python", help="interpreter in the --dry-run lines (default: python)")
     p.add_argument("--collect", metavar="OUT", default=None, help="only rebuild results.csv, table.md and the pictures "
                    "from OUT's finished run folders (default: off: plan and run)")
-    p.add_argument("--vo-lengths", default="10,20,40,60,80", help="eval: odometry segment lengths in metres "
+    p.add_argument("--vo-lengths", type=_lengths_text, default="10,20,40,60,80", help="eval: odometry segment lengths in metres "
                    "(default: 10,20,40,60,80, for the synthetic world's short sequences)")
     p.add_argument("--eval-sequences", default=None, help="eval: sequences (default: the data's test.txt)")
     p.add_argument("--align", default="scale", choices=("scale", "7dof"), help="eval: trajectory alignment (default: scale)")

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import check_size, csv_arg, int_list_arg, size_arg
+from ..args import check_size, csv_arg, length_list_arg, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
@@ -181,7 +181,7 @@ def add_eval_args(p: argparse.ArgumentParser, checkpoint: bool = True) -> argpar
                    "(required)")
     p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
                    help="sequences to evaluate; None: the names in test.txt")
-    p.add_argument("--vo-lengths", type=int_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
+    p.add_argument("--vo-lengths", type=length_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
                    help="KITTI segment lengths in metres (short sequences need shorter ones)")
     return p
 

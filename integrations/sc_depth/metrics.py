@@ -448,8 +448,8 @@ def odometry_metrics(
         path = float(np.sum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)))
         raise ValueError(
             f"odometry_metrics: no segment fits: the gt trajectory is {path:.3f} m long ({gt.shape[0]} frames) "
-            f"but the smallest of lengths={tuple(lens.tolist())} is {lens.min():g} m; pass shorter lengths, "
-            f"e.g. lengths=(10, 20, ..., 80) (--vo-lengths) for short synthetic sequences")
+            f"but the smallest of lengths={tuple(lens.tolist())} is {lens.min():g} m; pass shorter lengths "
+            f"(--vo-lengths), none over {path:.3f} m, or evaluate a longer sequence")
     seg_err = _rel_error(gt, pred, first, last)
     pair_err = _rel_error(gt, pred, np.arange(gt.shape[0] - 1), np.arange(1, gt.shape[0]))
     t_pair = np.linalg.norm(pair_err[:, :3, 3], axis=1)

@@ -227,9 +227,9 @@ def render_world(out: str | Path, sequences: int = 4, frames: int = 120, size: t
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``synth`` command's argument parser."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The ``synth`` command's argument parser (``prog``: the command line its usage shows)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                      epilog="Writes SC-Depth's prepared KITTI layout; see docs/world.md.",
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
 
@@ -244,9 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     """Entry point of ``python -m integrations.world`` and ``... sc_depth synth``; returns the exit status."""
-    parser = build_parser()
+    parser = build_parser(prog)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
         out = render_world(args.out, args.sequences, args.frames, args.size, args.seed, args.moving_objects,
@@ -255,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))  # exits with status 2
     print(f"wrote {args.sequences} sequences x {args.frames} frames to {out}")
     return 0
+
+
+def synth_main(argv: list[str]) -> int:
+    """``python -m integrations.sc_depth synth``: :func:`main` under that name."""
+    return main(argv, prog="python -m integrations.sc_depth synth")
 
 
 if __name__ == "__main__":

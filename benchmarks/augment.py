@@ -23,6 +23,14 @@ What is timed, per iteration (medians over repeats, after warm-up):
   built by broadcasting (``x = a u + (b v + c)``, as augundo builds them; ``F.affine_grid``'s
   batched product costs more than the resampling on a CPU). No colour, occlusion, K or mask.
 
+The CPU rows come twice (``--allocator both``, the default): first with the C library's default
+malloc, then with freed memory kept (:func:`keep_freed_memory`). glibc hands large freed blocks back
+to the kernel, and the next call that needs the memory pays a page fault per 4 KiB page to map it
+again; the last column counts those faults. kornia's calls allocate and free about 80-100 MB each
+and pay ~20,000 faults a call; that cost is the allocator's as much as kornia's, so the second row,
+where no call pays for another's frees, is the comparison of the work itself. The two tables
+below run after the main one, so with ``--allocator both`` or ``keep`` they run with the memory kept.
+
 Two more tables:
 
 * scan-line collisions: a scan-line lidar map (a point in every column of every third row,
@@ -36,11 +44,17 @@ Two more tables:
 from __future__ import annotations
 
 import argparse
+import ctypes
 import platform
 import statistics
 import sys
 import time
 from pathlib import Path
+
+try:
+    import resource  # page-fault counts (POSIX)
+except ImportError:  # pragma: no cover - Windows
+    resource = None
 
 import torch
 import torch.nn.functional as F
@@ -59,26 +73,44 @@ def make_inputs(b: int, h: int, w: int, device: str) -> dict[str, torch.Tensor]:
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def timed(fns: dict, repeats: int, device: str, warmup: int = 3) -> dict[str, float]:
+def timed(fns: dict, repeats: int, device: str, warmup: int = 3, faults: dict | None = None) -> dict[str, float]:
     """Median ms per call of each function; calls are interleaved in a rotating order so that
-    machine noise (shared CPUs) and the allocator state left by the previous call hit every
-    candidate alike."""
+    machine noise (shared CPUs) hits every candidate alike. ``faults``, if given, receives each
+    function's mean minor page faults per call (fresh pages the kernel had to map for it)."""
     for fn in fns.values():
         for _ in range(warmup):
             fn()
     times: dict[str, list[float]] = {name: [] for name in fns}
+    counts: dict[str, list[int]] = {name: [] for name in fns}
     names = list(fns)
     for r in range(repeats):
         for name in names[r % len(names):] + names[:r % len(names)]:  # rotating order: no candidate always follows another
             fn = fns[name]
             if device == "cuda":
                 torch.cuda.synchronize()
+            f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt if resource else 0
             t0 = time.perf_counter()
             fn()
             if device == "cuda":
                 torch.cuda.synchronize()
             times[name].append(time.perf_counter() - t0)
+            counts[name].append((resource.getrusage(resource.RUSAGE_SELF).ru_minflt if resource else 0) - f0)
+    if faults is not None:
+        faults.update({name: statistics.mean(c) for name, c in counts.items()})
     return {name: statistics.median(t) * 1e3 for name, t in times.items()}
+
+
+def keep_freed_memory() -> bool:
+    """glibc only: serve every allocation from the heap and never hand freed memory back to the
+    kernel (``mallopt(M_MMAP_MAX, 0)``, ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), so that no call
+    pays page faults for memory that an earlier call freed. Cannot be undone in the process.
+    False where the C library is not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_max = -1, -4
+        return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
+    except (OSError, AttributeError):
+        return False
 
 
 def bench_augundo(batch, pred):
@@ -245,13 +277,13 @@ def bench_tta(device: str, repeats: int, n: int = 8) -> None:
     print(f"{'separate / default':<21}{r['8 separate calls'] / r['tta n=8 (default)']:>8.2f}")
 
 
-def run_device(device: str, args) -> dict[str, float]:
+def run_device(device: str, args, faults: dict | None = None) -> dict[str, float]:
     h, w = args.size
     batch = make_inputs(args.batch, h, w, device)
     pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
     fns = {"floor": bench_floor(batch, pred, args.repeats + 3), "augundo": bench_augundo(batch, pred),
            "kornia": bench_kornia(batch, pred)}
-    return timed(fns, args.repeats, device)
+    return timed(fns, args.repeats, device, faults=faults)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -262,6 +294,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=lambda s: tuple(int(v) for v in s.lower().split("x")), default=(192, 640),
                    help="HxW of the main table")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--allocator", choices=("both", "default", "keep"), default="both",
+                   help="CPU rows: with the C library's default malloc (glibc hands large freed blocks back "
+                        "to the kernel, so later calls pay page faults to map them again), with freed memory "
+                        "kept (keep_freed_memory: no call pays for another's frees), or both, in that order")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     import kornia
@@ -269,11 +305,19 @@ def main(argv: list[str] | None = None) -> int:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"torch {torch.__version__}, kornia {kornia.__version__}, {platform.processor() or platform.machine()}, "
           f"{args.threads} threads, B={args.batch}, 3x{args.size[0]}x{args.size[1]}, medians of {args.repeats}")
-    print(f"{'device':<7}{'floor ms':>10}{'augundo ms':>12}{'kornia ms':>11}{'kornia/augundo':>16}{'augundo/floor':>15}")
-    for device in devices:
-        r = run_device(device, args)
-        print(f"{device:<7}{r['floor']:>10.1f}{r['augundo']:>12.1f}{r['kornia']:>11.1f}"
-              f"{r['kornia'] / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}")
+    print(f"{'device':<7}{'malloc':<9}{'floor ms':>10}{'augundo ms':>12}{'kornia ms':>11}{'kornia/augundo':>16}"
+          f"{'augundo/floor':>15}{'page faults per call: augundo / kornia':>41}")
+    rows = [("cpu", "default"), ("cpu", "keep")] if args.allocator == "both" else [("cpu", args.allocator)]
+    rows += [(d, "-") for d in devices[1:]]
+    for device, malloc in rows:
+        if malloc == "keep" and not keep_freed_memory():
+            print(f"{device:<7}{malloc:<9}(not glibc: mallopt unavailable, row skipped)")
+            continue
+        faults: dict[str, float] = {}
+        r = run_device(device, args, faults)
+        print(f"{device:<7}{malloc:<9}{r['floor']:>10.1f}{r['augundo']:>12.1f}{r['kornia']:>11.1f}"
+              f"{r['kornia'] / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}"
+              f"{faults['augundo']:>27.0f} / {faults['kornia']:<11.0f}")
     for device in devices:
         bench_collisions(device, args.repeats)
         bench_tta(device, max(5, args.repeats // 3))

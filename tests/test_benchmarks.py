@@ -34,8 +34,20 @@ def one_step_run(tiny_world: Path, tmp_path_factory) -> Path:
 
 
 def test_augment_benchmark_prints_the_three_tables(capsys):
-    out = _run("augment", ["--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1"], capsys)
+    out = _run("augment", ["--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1",
+                           "--allocator", "default"], capsys)  # "keep" would change this process's malloc for good
     assert "kornia/augundo" in out and "neighbour" in out and "separate / default" in out
+    assert "\ncpu    default" in out and "page faults per call" in out
+
+
+def test_augment_benchmark_rows_with_and_without_freed_memory_kept():
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "augment.py"
+    out = subprocess.run([sys.executable, str(script), "--repeats", "1", "--batch", "2", "--size", "32x64",
+                          "--threads", "1"], capture_output=True, text=True, check=True).stdout
+    assert "\ncpu    default" in out and ("\ncpu    keep" in out or "not glibc" in out)
 
 
 def test_train_step_benchmark_modes(capsys):

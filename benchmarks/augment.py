@@ -24,7 +24,7 @@ What is timed, per iteration (medians over repeats, after warm-up):
   batched product costs more than the resampling on a CPU). No colour, occlusion, K or mask.
 
 The CPU rows come twice (``--allocator both``, the default): first with the C library's default
-malloc, then with freed memory kept (:func:`keep_freed_memory`). glibc hands large freed blocks back
+malloc, then with freed memory kept (``integrations.memory.keep_freed_memory``). glibc hands large freed blocks back
 to the kernel, and the next call that needs the memory pays a page fault per 4 KiB page to map it
 again; the last column counts those faults. kornia's calls allocate and free about 80-100 MB each
 and pay ~20,000 faults a call; that cost is the allocator's as much as kornia's, so the second row,
@@ -44,7 +44,6 @@ Two more tables:
 from __future__ import annotations
 
 import argparse
-import ctypes
 import platform
 import statistics
 import sys
@@ -61,6 +60,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import augundo  # noqa: E402
+from integrations.memory import keep_freed_memory  # noqa: E402
 
 
 def make_inputs(b: int, h: int, w: int, device: str) -> dict[str, torch.Tensor]:
@@ -99,18 +99,6 @@ def timed(fns: dict, repeats: int, device: str, warmup: int = 3, faults: dict | 
         faults.update({name: statistics.mean(c) for name, c in counts.items()})
     return {name: statistics.median(t) * 1e3 for name, t in times.items()}
 
-
-def keep_freed_memory() -> bool:
-    """glibc only: serve every allocation from the heap and never hand freed memory back to the
-    kernel (``mallopt(M_MMAP_MAX, 0)``, ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), so that no call
-    pays page faults for memory that an earlier call freed. Cannot be undone in the process.
-    False where the C library is not glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_mmap_max = -1, -4
-        return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
-    except (OSError, AttributeError):
-        return False
 
 
 def bench_augundo(batch, pred):

@@ -10,7 +10,11 @@ Variants (augundo mode, same batch, same initial weights, interleaved in a rotat
 ``Adam foreach (before)`` (the optimiser before the fused Adam became the default),
 ``1 thread`` (``torch.set_num_threads(1)`` for the baseline step), and with ``--compile``,
 ``compiled`` (``torch.compile`` of both networks; compile time excluded). Validation: 32 frames
-through the depth net under ``torch.no_grad`` against ``torch.inference_mode``.
+through the depth net under ``torch.no_grad`` against ``torch.inference_mode``. Last, the
+baseline again with freed memory kept (``train --malloc keep``, ``integrations.memory``): glibc's
+setting cannot be undone in a process, so that row is timed after all the others, with the same
+repeats; both baseline rows print their page faults per step. Every other row, and the modes
+table, use the C library's default malloc (the benchmark does not go through the CLI).
 
 Each mode gets its own Trainer (same seed, same initial weights) and the same batch of random
 frames; modes are interleaved repeat by repeat, in a rotating order, so machine noise hits all of
@@ -30,8 +34,14 @@ from pathlib import Path
 
 import torch
 
+try:
+    import resource  # page-fault counts (POSIX)
+except ImportError:  # pragma: no cover - Windows
+    resource = None
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations.args import yes_no_arg  # noqa: E402
+from integrations.memory import keep_freed_memory  # noqa: E402
 from integrations.sc_depth.modes import Snippet, make_views  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer  # noqa: E402
@@ -113,12 +123,34 @@ def variants(args, data, batch) -> None:
         for n in names[r % len(names):] + names[:r % len(names)]:
             times[n].append(seconds(runs[n]))
     med = {n: statistics.median(v) for n, v in times.items()}
+    faults = {"baseline": page_faults(runs["baseline"], args.repeats)}
+    kept = "baseline, memory kept (--malloc keep)"
+    if keep_freed_memory():  # cannot be undone, so after every other row: the same step, the same repeats
+        runs["baseline"]()  # warm-up: the heap grows to the step's peak once
+        med[kept] = statistics.median([seconds(runs["baseline"]) for _ in range(args.repeats)])
+        faults[kept] = page_faults(runs["baseline"], args.repeats)
+        names.insert(1, kept)
     h, w = args.size
     print(f"\nvariants: augundo, batch {args.batch_size}, {h}x{w}, {args.threads} threads, medians of {args.repeats}")
-    print(f"{'variant':<32}{'s':>8}{'vs baseline':>13}")
+    print(f"{'variant':<40}{'s':>8}{'vs baseline':>13}{'page faults per step':>22}")
     for n in names:
         ref = med["val no_grad (32 frames)"] if n.startswith("val") else med["baseline"]
-        print(f"{n:<32}{med[n]:>8.3f}{ref / med[n]:>12.2f}x")
+        extra = f"{faults[n]:>22.0f}" if n in faults else ""
+        print(f"{n:<40}{med[n]:>8.3f}{ref / med[n]:>12.2f}x{extra}")
+    if kept not in med:
+        print("(no 'memory kept' row: the C library is not glibc)")
+
+
+def page_faults(fn, repeats: int) -> float:
+    """Mean minor page faults per call of ``fn`` (fresh pages the kernel had to map for it)."""
+    if resource is None:
+        return float("nan")
+    counts = []
+    for _ in range(max(1, min(repeats, 3))):
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        fn()
+        counts.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+    return statistics.mean(counts)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -457,6 +457,25 @@ def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
     assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently
 
 
+def test_keeping_freed_memory_changes_no_number(world, tmp_path):
+    """train --malloc keep (the default) only changes where memory comes from: the same log, bit for bit.
+    Separate processes, since the setting cannot be undone in one (integrations/memory.py)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    logs = []
+    for malloc in ("default", "keep"):
+        run = tmp_path / malloc
+        cmd = [sys.executable, "-c", "import sys, integrations.memory as m, integrations.sc_depth.__main__ as c; "
+               "sys.exit(c.main(sys.argv[1:]) if sys.argv[-1] == 'default' or m.keep_freed_memory() else 9)",
+               "train", "--data", str(world), "--out", str(run), "--size", "64x96", "--batch-size", "1",
+               "--steps", "2", "--aug", "augundo", "--val-every", "0", "--min-valid", "100", "--max-frames", "8",
+               "--no-progress", "--malloc", malloc]
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]  # 9: mallopt refused on this (glibc) machine
+        logs.append(read_log(run))
+        assert json.loads((run / "config.json").read_text())["malloc"] == malloc
+    assert logs[0] == logs[1] and len(logs[0]) == 2
+
+
 # ---------------------------------------------------------------- options
 
 

@@ -1,0 +1,38 @@
+"""The C library's malloc for the CLIs' long runs: keep freed memory instead of handing it back.
+
+glibc's malloc serves large blocks with ``mmap`` and gives them back to the kernel when they are
+freed, and trims the heap top the same way. A PyTorch CPU training step allocates and frees its
+activations and gradients every step, so with those defaults every step maps hundreds of MB of
+fresh pages again, one minor page fault per 4 KiB page: measured on this project's 2-core VM, an
+SC-Depth step at 64x224, batch 4, took ~100,000 faults (~410 MB) a step, and about 1,000-3,000
+with freed memory kept (BENCHMARKS.md). Keeping it changes no number the code computes, only where
+the memory comes from; the process then holds its peak memory until it exits (which a training run
+reaches every step anyway).
+
+This is a process-wide setting, so the library (``augundo``) never makes it; the training CLIs do
+(``train --malloc keep``, the default), and the benchmarks measure both.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+__all__ = ["keep_freed_memory"]
+
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
+
+
+def keep_freed_memory() -> bool:
+    """Serve every allocation from the heap and never trim it (glibc ``mallopt(M_MMAP_MAX, 0)`` and
+    ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), for the rest of the process: it cannot be undone.
+
+    Returns True when both settings took, False where the C library is not glibc (macOS, musl,
+    Windows) and nothing was changed.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))

@@ -10,14 +10,21 @@ the memory comes from; the process then holds its peak memory until it exits (wh
 reaches every step anyway).
 
 This is a process-wide setting, so the library (``augundo``) never makes it; the training CLIs do
-(``train --malloc keep``, the default), and the benchmarks measure both.
+(SC-Depth's ``train --malloc keep``, the default), and the benchmarks measure both. DeepVO's
+``train`` does not: its 30-step runs at 64x224 (``--width 0.25``) were not faster with it (11.3 and
+17.6 s against 9.6 and 9.7 s, two alternating pairs of processes).
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "use_malloc", "MALLOC_CHOICES", "MALLOC_HELP"]
+
+MALLOC_CHOICES = ("keep", "default")
+MALLOC_HELP = ("keep: the process keeps the memory it frees instead of handing it back to the kernel (glibc; "
+               "no page faults to map it again every step, the same numbers; integrations/memory.py); "
+               "default: the C library's own behaviour")
 
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
 
@@ -36,3 +43,11 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+
+
+def use_malloc(setting: str) -> bool:
+    """A training CLI's ``--malloc``: ``"keep"`` calls :func:`keep_freed_memory` (True if it took),
+    ``"default"`` leaves the C library as it is (False)."""
+    if setting not in MALLOC_CHOICES:
+        raise ValueError(f"--malloc must be one of {MALLOC_CHOICES}, got {setting!r}")
+    return setting == "keep" and keep_freed_memory()

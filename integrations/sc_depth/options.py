@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..args import check_size, csv_arg, size_arg, yes_no_arg
+from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
 __all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "train_options", "parse_size",
@@ -104,10 +105,7 @@ class TrainOptions:
     channels_last: bool = option(False, "channels_last memory format for the networks and their inputs "
                                  "(benchmarks/train_step.py measures its speed)", action="store_true")
     workers: int = option(0, "DataLoader workers", low=0, resumable=True)
-    malloc: str = option("keep", "keep: the process keeps the memory it frees instead of handing it back to the "
-                         "kernel (glibc; no page faults to map it again every step, the same numbers; "
-                         "integrations/memory.py); default: the C library's own behaviour",
-                         choices=("keep", "default"), resumable=True)
+    malloc: str = option("keep", MALLOC_HELP, choices=MALLOC_CHOICES, resumable=True)
     max_bad_steps: int = option(5, "stop after this many non-finite losses in a row", low=1, resumable=True)
     progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,
                             shown="a progress bar")

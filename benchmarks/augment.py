@@ -60,7 +60,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import augundo  # noqa: E402
-from integrations.memory import keep_freed_memory  # noqa: E402
+from integrations import memory  # noqa: E402
 
 
 def make_inputs(b: int, h: int, w: int, device: str) -> dict[str, torch.Tensor]:
@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [("cpu", "default"), ("cpu", "keep")] if args.allocator == "both" else [("cpu", args.allocator)]
     rows += [(d, "-") for d in devices[1:]]
     for device, malloc in rows:
-        if malloc == "keep" and not keep_freed_memory():
+        if malloc == "keep" and not memory.keep_freed_memory():
             print(f"{device:<7}{malloc:<9}(not glibc: mallopt unavailable, row skipped)")
             continue
         faults: dict[str, float] = {}

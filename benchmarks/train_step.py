@@ -40,8 +40,8 @@ except ImportError:  # pragma: no cover - Windows
     resource = None
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from integrations import memory  # noqa: E402
 from integrations.args import yes_no_arg  # noqa: E402
-from integrations.memory import keep_freed_memory  # noqa: E402
 from integrations.sc_depth.modes import Snippet, make_views  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer  # noqa: E402
@@ -125,7 +125,7 @@ def variants(args, data, batch) -> None:
     med = {n: statistics.median(v) for n, v in times.items()}
     faults = {"baseline": page_faults(runs["baseline"], args.repeats)}
     kept = "baseline, memory kept (--malloc keep)"
-    if keep_freed_memory():  # cannot be undone, so after every other row: the same step, the same repeats
+    if memory.keep_freed_memory():  # cannot be undone, so after every other row: the same step, the same repeats
         runs["baseline"]()  # warm-up: the heap grows to the step's peak once
         med[kept] = statistics.median([seconds(runs["baseline"]) for _ in range(args.repeats)])
         faults[kept] = page_faults(runs["baseline"], args.repeats)

@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.memory import keep_freed_memory  # noqa: E402
+from integrations import memory  # noqa: E402
 from integrations.sc_depth.evaluate import evaluate  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer, train  # noqa: E402
@@ -87,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
 
     base = TrainOptions(data=str(data), preset="kitti-mono", batch_size=4, size=args.size, seed=args.seed,
                         train_sequences=[train_seq], max_frames=args.max_frames, min_valid=1000)
-    if base.malloc == "keep":  # as `train` does: no page faults to map the step's memory again (BENCHMARKS.md)
-        keep_freed_memory()
+    memory.use_malloc(base.malloc)  # before the calibration, as train() does: no page faults every step
     args.seconds_per_step = None  # measured when --steps is not given
     if args.steps is None:
         args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))

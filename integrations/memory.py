@@ -6,8 +6,9 @@ activations and gradients every step, so with those defaults every step maps hun
 fresh pages again, one minor page fault per 4 KiB page: measured on this project's 2-core VM, an
 SC-Depth step at 64x224, batch 4, took ~100,000 faults (~410 MB) a step, and about 1,000-3,000
 with freed memory kept (BENCHMARKS.md). Keeping it changes no number the code computes, only where
-the memory comes from; the process then holds its peak memory until it exits (which a training run
-reaches every step anyway).
+the memory comes from; the process keeps what it has freed, and without ``mmap`` its heap can
+fragment a little (a 6-step run at 64x224 peaked at 1277 MB resident against 1238 MB, measured in
+a review).
 
 This is a process-wide setting, so the library (``augundo``) never makes it; the training CLIs do
 (SC-Depth's ``train --malloc keep``, the default), and the benchmarks measure both. DeepVO's
@@ -30,11 +31,12 @@ _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
 
 
 def keep_freed_memory() -> bool:
-    """Serve every allocation from the heap and never trim it (glibc ``mallopt(M_MMAP_MAX, 0)`` and
-    ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), for the rest of the process: it cannot be undone.
+    """Serve every allocation from the heap and trim it only when over 2 GiB is free at its top
+    (glibc ``mallopt(M_MMAP_MAX, 0)`` and ``mallopt(M_TRIM_THRESHOLD, 2**31 - 1)``), for the rest of
+    the process: it cannot be undone.
 
-    Returns True when both settings took, False where the C library is not glibc (macOS, musl,
-    Windows) and nothing was changed.
+    Returns True when both settings took; False where the C library is not glibc (macOS, musl,
+    Windows: nothing changed) or glibc refused one of them.
     """
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")

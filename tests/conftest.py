@@ -18,6 +18,19 @@ import torch
 # the networks, and no test cuts the power (integrations/sc_depth/runfiles.py: atomic_write).
 os.environ.setdefault("AUGUNDO_FSYNC", "0")
 
+
+@pytest.fixture(autouse=True, scope="session")
+def _malloc_as_it_is():
+    """``train`` (and the demo, the benchmarks) would make this process keep its freed memory for good
+    (integrations/memory.py); the suite leaves pytest's malloc as it is. The tests of that setting
+    run it in subprocesses (tests/test_trainer.py, tests/test_benchmarks.py)."""
+    from integrations import memory
+
+    real = memory.keep_freed_memory
+    memory.keep_freed_memory = lambda: True  # as if it took, without touching the allocator
+    yield
+    memory.keep_freed_memory = real
+
 TINY_WORLD = dict(sequences=3, frames=12, size=(64, 224), seed=5, moving_objects=1)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -457,6 +458,7 @@ def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
     assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently
 
 
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_keeping_freed_memory_changes_no_number(world, tmp_path):
     """train --malloc keep (the default) only changes where memory comes from: the same log, bit for bit.
     Separate processes, since the setting cannot be undone in one (integrations/memory.py)."""
@@ -470,7 +472,7 @@ def test_keeping_freed_memory_changes_no_number(world, tmp_path):
                "--steps", "2", "--aug", "augundo", "--val-every", "0", "--min-valid", "100", "--max-frames", "8",
                "--no-progress", "--malloc", malloc]
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stderr[-3000:]  # 9: mallopt refused on this (glibc) machine
+        assert proc.returncode == 0, proc.stderr[-3000:]  # 9: glibc refused the mallopt
         logs.append(read_log(run))
         assert json.loads((run / "config.json").read_text())["malloc"] == malloc
     assert logs[0] == logs[1] and len(logs[0]) == 2

@@ -12,7 +12,6 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from ..memory import use_malloc
 from .options import TrainOptions, parse_train
 
 __all__ = ["prepare_run", "main", "USER_ERRORS", "user_errors_as_one_line"]
@@ -62,7 +61,6 @@ def main(argv: list[str]) -> int:
     from .trainer import train
 
     opts = parse_train(argv)
-    use_malloc(opts.malloc)  # the whole process: the step's activations stay mapped (integrations/memory.py)
     try:
         return user_errors_as_one_line(lambda: train(opts))
     finally:

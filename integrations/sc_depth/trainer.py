@@ -8,6 +8,7 @@ data: :mod:`.rundata`; run files: :mod:`.runfiles`; processes: :mod:`.distribute
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader
 
+from .. import memory
 from ..loop import TrainLoop
 from .cli import prepare_run
 from .degrees import build_pipeline
@@ -161,6 +163,11 @@ class Trainer(TrainLoop):
 
 
 def train(opts: TrainOptions) -> Path:
-    """Train one run (the Python entry point of the ``train`` command): check the data, write config, fit."""
+    """Train one run (the Python entry point of the ``train`` command): check the data, write config, fit.
+
+    ``opts.malloc == "keep"`` makes the whole process keep the memory it frees (integrations/memory.py),
+    so that the run's config.json says what the run had, whichever way it was started."""
+    if opts.malloc == "keep" and not memory.use_malloc("keep"):
+        print("train: --malloc keep has no effect here (the C library is not glibc)", file=sys.stderr)
     prepare_run(opts)
     return Trainer(opts).fit()

@@ -50,11 +50,6 @@ import sys
 import time
 from pathlib import Path
 
-try:
-    import resource  # page-fault counts (POSIX)
-except ImportError:  # pragma: no cover - Windows
-    resource = None
-
 import torch
 import torch.nn.functional as F
 
@@ -88,13 +83,13 @@ def timed(fns: dict, repeats: int, device: str, warmup: int = 3, faults: dict | 
             fn = fns[name]
             if device == "cuda":
                 torch.cuda.synchronize()
-            f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt if resource else 0
+            f0 = memory.page_faults()
             t0 = time.perf_counter()
             fn()
             if device == "cuda":
                 torch.cuda.synchronize()
             times[name].append(time.perf_counter() - t0)
-            counts[name].append((resource.getrusage(resource.RUSAGE_SELF).ru_minflt if resource else 0) - f0)
+            counts[name].append(memory.page_faults() - f0)
     if faults is not None:
         faults.update({name: statistics.mean(c) for name, c in counts.items()})
     return {name: statistics.median(t) * 1e3 for name, t in times.items()}

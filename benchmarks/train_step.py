@@ -34,11 +34,6 @@ from pathlib import Path
 
 import torch
 
-try:
-    import resource  # page-fault counts (POSIX)
-except ImportError:  # pragma: no cover - Windows
-    resource = None
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations import memory  # noqa: E402
 from integrations.args import yes_no_arg  # noqa: E402
@@ -142,14 +137,12 @@ def variants(args, data, batch) -> None:
 
 
 def page_faults(fn, repeats: int) -> float:
-    """Mean minor page faults per call of ``fn`` (fresh pages the kernel had to map for it)."""
-    if resource is None:
-        return float("nan")
+    """Mean minor page faults per call of ``fn`` over a few calls."""
     counts = []
     for _ in range(max(1, min(repeats, 3))):
-        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        f0 = memory.page_faults()
         fn()
-        counts.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+        counts.append(memory.page_faults() - f0)
     return statistics.mean(counts)
 
 

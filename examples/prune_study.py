@@ -39,7 +39,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from integrations.args import length_list_arg  # noqa: E402
+from integrations.args import length_list_text  # noqa: E402
 from integrations.sc_depth.runfiles import last_step  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 
@@ -235,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-every", type=int, default=100, help="validation of the dense runs trained here")
     p.add_argument("--val-frames", type=int, default=32)
     p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of the pruned runs every N steps")
-    p.add_argument("--vo-lengths", type=lambda t: ",".join(map(str, length_list_arg(t))), default="10,20,40,60,80",
+    p.add_argument("--vo-lengths", type=length_list_text, default="10,20,40,60,80",
                    help="eval's segment lengths, metres (checked here, before any training)")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--jobs", type=int, default=2, help="subprocesses at once")

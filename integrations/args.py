@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 import numbers
 
-__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "length_list_arg", "yes_no_arg"]
+__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "length_list_arg", "length_list_text",
+           "yes_no_arg"]
 
 
 def check_size(size: tuple[int, int]) -> None:
@@ -57,6 +58,12 @@ def length_list_arg(text: str) -> tuple[int, ...]:
     if not lengths or min(lengths) <= 0:
         raise argparse.ArgumentTypeError(f"expected one or more positive integers (metres), got {text!r}")
     return lengths
+
+
+def length_list_text(text: str) -> str:
+    """:func:`length_list_arg`, checked and written back as ``"10,20,40"``, for runners that pass
+    ``--vo-lengths`` on to eval's command line (the ablation runner, the pruning study)."""
+    return ",".join(str(n) for n in length_list_arg(text))
 
 
 def yes_no_arg(text: str) -> bool:

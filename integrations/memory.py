@@ -20,7 +20,12 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 
-__all__ = ["keep_freed_memory", "use_malloc", "MALLOC_CHOICES", "MALLOC_HELP"]
+try:
+    import resource
+except ImportError:  # pragma: no cover - Windows
+    resource = None
+
+__all__ = ["keep_freed_memory", "use_malloc", "page_faults", "MALLOC_CHOICES", "MALLOC_HELP"]
 
 MALLOC_CHOICES = ("keep", "default")
 MALLOC_HELP = ("keep: the process keeps the memory it frees instead of handing it back to the kernel (glibc; "
@@ -53,3 +58,9 @@ def use_malloc(setting: str) -> bool:
     if setting not in MALLOC_CHOICES:
         raise ValueError(f"--malloc must be one of {MALLOC_CHOICES}, got {setting!r}")
     return setting == "keep" and keep_freed_memory()
+
+
+def page_faults() -> int:
+    """Minor page faults of this process so far (fresh pages the kernel mapped for it); 0 without
+    ``resource`` (Windows). Differences around a call count that call's faults (the benchmarks)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt if resource else 0

@@ -35,7 +35,7 @@ def one_step_run(tiny_world: Path, tmp_path_factory) -> Path:
 
 def test_augment_benchmark_prints_the_three_tables(capsys):
     out = _run("augment", ["--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1",
-                           "--allocator", "default"], capsys)  # "keep" would change this process's malloc for good
+                           "--allocator", "default"], capsys)  # in-process, "keep" is conftest's stand-in
     assert "kornia/augundo" in out and "neighbour" in out and "separate / default" in out
     assert "\ncpu    default" in out and "page faults per call" in out
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..args import length_list_arg
+from ..args import length_list_text
 from ..loop import clear_unresumable
 from .runfiles import last_step
 from .stats import trapped, trapped_count
@@ -402,11 +402,6 @@ def _codes_from_config(runs: Path) -> list[str]:
 
 # ------------------------------------------------------------------------------------------ the command
 
-def _lengths_text(text: str) -> str:
-    """``--vo-lengths``, checked here (one or more positive integers) and passed on to eval as text."""
-    return ",".join(str(n) for n in length_list_arg(text))
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m integrations.sc_depth ablate", allow_abbrev=False,
@@ -430,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--python", default="python", help="interpreter in the --dry-run lines (default: python)")
     p.add_argument("--collect", metavar="OUT", default=None, help="only rebuild results.csv, table.md and the pictures "
                    "from OUT's finished run folders (default: off: plan and run)")
-    p.add_argument("--vo-lengths", type=_lengths_text, default="10,20,40,60,80", help="eval: odometry segment lengths in metres "
+    p.add_argument("--vo-lengths", type=length_list_text, default="10,20,40,60,80", help="eval: odometry segment lengths in metres "
                    "(default: 10,20,40,60,80, for the synthetic world's short sequences)")
     p.add_argument("--eval-sequences", default=None, help="eval: sequences (default: the data's test.txt)")
     p.add_argument("--align", default="scale", choices=("scale", "7dof"), help="eval: trajectory alignment (default: scale)")

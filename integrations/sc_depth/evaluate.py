@@ -31,7 +31,7 @@ from .cli import USER_ERRORS
 from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
 from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
-from .runfiles import load_weights, read_checkpoint
+from .runfiles import checkpoint_options, load_weights, read_checkpoint
 from .tta import TTA_AUGS, predict_depth
 
 DEFAULT_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
@@ -51,10 +51,7 @@ def find_checkpoint(path: str | Path) -> Path:
 
 def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseResNet, dict]:
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
-    opts = ckpt.get("options", {})
-    if not isinstance(opts, dict):
-        raise ValueError(f"{path}: its 'options' entry is a {type(opts).__name__}, not a run's options: "
-                         f"the file is damaged or not an SC-Depth checkpoint")
+    opts = checkpoint_options(ckpt, path)
     if ckpt.get("channels"):  # an `export --shrink` file: the shrunk networks
         from .pruning.shrink import build_networks
 

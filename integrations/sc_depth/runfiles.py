@@ -21,7 +21,7 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_write", "read_checkpoint", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
+__all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
            "Checkpoints", "jsonish", "load_init_weights"]
 
 
@@ -174,9 +174,19 @@ class CsvLog:
                 csv.DictWriter(f, self.fields).writerow({k: row.get(k, "") for k in self.fields})
 
 
+_NOT_OURS = "the file is damaged or not an SC-Depth checkpoint"
+
+
 def _damaged(path: Path, what: str, e: Exception) -> ValueError:
-    return ValueError(f"{path}: its {what} cannot be restored ({_first_line(e)}): "
-                      f"the file is damaged or not this trainer's last.pt")
+    return ValueError(f"{path}: its {what} cannot be restored ({_first_line(e)}): {_NOT_OURS}")
+
+
+def checkpoint_options(ckpt: dict, path: Path | str) -> dict:
+    """A checkpoint's ``options`` entry ({} when it has none); ValueError naming ``path`` when it is not a dict."""
+    opts = ckpt.get("options", {})
+    if not isinstance(opts, dict):
+        raise ValueError(f"{path}: its 'options' entry is a {type(opts).__name__}, not a run's options: {_NOT_OURS}")
+    return opts
 
 
 class Checkpoints:
@@ -229,11 +239,9 @@ class Checkpoints:
         """
         keys = (*self.nets, "optimizer", "step", "best_abs_rel", "options", "aug_rng", "torch_rng", *self.extras)
         ckpt = read_checkpoint(path, keys)
-        if not isinstance(ckpt["options"], dict):
-            raise ValueError(f"{path}: its 'options' entry is a {type(ckpt['options']).__name__}, not the run's "
-                             f"options: the file is damaged or not this trainer's last.pt")
+        options = checkpoint_options(ckpt, path)
         changed = sorted(k for k, v in self.options.items()
-                         if k not in resumable and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
+                         if k not in resumable and jsonish(options.get(k, defaults.get(k))) != jsonish(v))
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
         try:

@@ -167,7 +167,7 @@ def train(opts: TrainOptions) -> Path:
 
     ``opts.malloc == "keep"`` makes the whole process keep the memory it frees (integrations/memory.py),
     so that the run's config.json says what the run had, whichever way it was started."""
-    if opts.malloc == "keep" and not memory.use_malloc("keep"):
+    if not memory.use_malloc(opts.malloc) and opts.malloc == "keep":
         print("train: --malloc keep has no effect here (the C library is not glibc)", file=sys.stderr)
     prepare_run(opts)
     return Trainer(opts).fit()

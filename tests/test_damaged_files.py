@@ -145,6 +145,8 @@ def test_run_log_readers_say_missing_empty_and_damaged(tmp_path):
     assert trapped(log) is False  # from step 1 alone: 0.001 >= 0.1 * 0.01
     log.write_text("step,loss,t_fwd,t_norm\n1,0.5,0.001,0.01\n2,0.4,0.0001")  # cut after t_fwd: no t_norm
     assert trapped(log) is False
+    log.write_bytes(b"step,loss,t_fwd,t_norm\r\n1,0.5,0.001,0.01\r\n2,0.4,0.0001,0.01\r")  # cut before its \n: whole
+    assert last_step(log) == 2 and trapped(log) is True
     log.write_text("loss,t_fwd\n0.5,0.001\n")
     with pytest.raises(ValueError, match="no 'step' column"):
         trapped(log)

@@ -104,9 +104,10 @@ def jsonish(v: Any) -> Any:
 def read_log(path: str | Path) -> list[dict[str, str]] | None:
     """The rows of a run's ``log.csv`` or ``val.csv`` as dicts of strings; None when the file is missing.
 
-    The logs are appended a whole row at a time, each ending with a newline, so a last row without
-    one was cut short by a crash while it was written (its step or a value may be cut mid-number):
-    it is left out. Raises ValueError naming the file when it is not a CSV log with a ``step`` column.
+    The logs are appended a whole row at a time, each ending with CR LF (the csv module's line end),
+    so a last row that ends with neither was cut short by a crash while it was written (its step or
+    a value may be cut mid-number): it is left out. A row cut between its CR and LF is whole and
+    kept. Raises ValueError naming the file when it is not a CSV log with a ``step`` column.
     """
     path = Path(path)
     if not path.is_file():
@@ -120,7 +121,7 @@ def read_log(path: str | Path) -> list[dict[str, str]] | None:
         raise ValueError(f"{path}: not a CSV log ({type(e).__name__}: {e})") from None
     if "step" not in fields:
         raise ValueError(f"{path}: not a run log (no 'step' column in its header {fields})")
-    if rows and not text.endswith("\n"):
+    if rows and not text.endswith(("\n", "\r")):
         rows.pop()
     return rows
 

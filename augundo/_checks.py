@@ -96,7 +96,7 @@ def check_extra(batch: Mapping, extra: Mapping[str, str], b: int, size: tuple[in
         if x.ndim not in (4, 5) or x.shape[0] != b or tuple(x.shape[-2:]) != tuple(size):
             raise ValueError(f"{key} must be (B,C,H,W) or (B,T,C,H,W) with B={b}, H x W = {size[0]}x{size[1]}, "
                              f"got {tuple(x.shape)}")
-        if kind == "sparse" and x.ndim == 5:
+        if kind == "sparse" and (x.ndim == 5 or x.shape[1] != 1):
             raise ValueError(f"{key}: a sparse map must be (B,1,H,W), got {tuple(x.shape)}")
         if kind != "label":
             _tensor(key, x)

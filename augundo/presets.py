@@ -14,7 +14,14 @@ Each preset below stands beside the sentence it comes from. Choices the text lea
   hue), each clamped to [0, 1] as torchvision applies them. (The released AugUndo code applies
   hue before saturation; the orders differ, since a hue shift changes the luma that saturation
   blends with.)
-* Geometric ops compose into one matrix per sample; their order is the order of the sentence.
+* Geometric ops compose into one matrix per sample, the first listed acting first, and every
+  preset lists them in one order: flips, then translation, then resize and rotation. That is the
+  released code's order (flips, translation, rotation; its separate zoom-in runs before the
+  translation), not always a sentence's: kitti-mono's sentence names rotation, translation, flip.
+  What the order changes: a flip commutes with the other ops in distribution (their ranges are
+  symmetric), and a resize and a rotation about the image centre commute exactly, but a
+  translation followed by a rotation is a rotated translation: with kitti-mono's ranges at
+  128x416 the shift along x can reach ((0.3 W)^2 + (0.3 H)^2)^0.5 = 1.05 x 0.3 W (rotation 17 deg).
 * "FLP stands for horizontal and vertical flip" (Table 2): disabling FLP removes both flips.
 """
 from __future__ import annotations

@@ -69,6 +69,9 @@ class OpRecord:
 
     __hash__ = None  # type: ignore[assignment]
 
+    def __reduce__(self) -> tuple:  # pickle and deepcopy rebuild through __init__ (setattr is refused)
+        return (OpRecord, (self.name, self.code, self._params, self._settings))
+
     def __repr__(self) -> str:
         return f"OpRecord(name={self.name!r}, code={self.code!r}, params={sorted(self._params)}, settings={self._settings})"
 
@@ -93,8 +96,9 @@ def _check_options(options: Mapping[str, Any]) -> None:
         raise ValueError(f"record options {sorted(unknown)} are unknown; known: {sorted(DEFAULT_OPTIONS)}")
     if options["image_padding"] not in PADDINGS:
         raise ValueError(f"record option image_padding must be one of {PADDINGS}, got {options['image_padding']!r}")
-    if not isinstance(options["scale_depth"], bool):
+    if not is_flag(options["scale_depth"]):
         raise ValueError(f"record option scale_depth must be true or false, got {options['scale_depth']!r}")
+    options["scale_depth"] = bool(options["scale_depth"])
     if options["sparse_collisions"] not in COLLISIONS:
         raise ValueError(f"record option sparse_collisions must be one of {COLLISIONS}, "
                          f"got {options['sparse_collisions']!r}")
@@ -177,6 +181,9 @@ class Record:
         if not _trusted:  # a pipeline's matrix is composed from checked params: finite, affine, invertible
             _check_matrix(m)
         size = (int(self.size[0]), int(self.size[1]))
+        for i, op in enumerate(self.ops):
+            if not isinstance(op, OpRecord):
+                raise TypeError(f"record op {i} must be an OpRecord, got {type(op).__name__}")
         options = {**DEFAULT_OPTIONS, **dict(self.options)}
         _check_options(options)
         object.__setattr__(self, "_matrix", m)
@@ -389,9 +396,16 @@ class Record:
             cls = TRANSFORMS.get(op.name)
             if cls is None:
                 raise ValueError(f"record op {i} ({op.name!r}) is not an augundo transform; known: {sorted(TRANSFORMS)}")
+            if op.code not in cls.record_codes():
+                raise ValueError(f"record op {i} ({op.name}) has the code {op.code!r}; {op.name} records "
+                                 f"{' or '.join(map(repr, cls.record_codes()))}")
             missing = [k for k in cls.param_keys() if k not in op._params]  # noqa: SLF001
             if missing:
                 raise ValueError(f"record op {i} ({op.name}) lacks the params {missing} that {op.name} needs")
+            unknown = [k for k in op._params if k not in cls.param_keys()]  # noqa: SLF001
+            if unknown:
+                raise ValueError(f"record op {i} ({op.name}) has the params {unknown}, which {op.name} does not "
+                                 f"draw (it draws {list(cls.param_keys())})")
             for k, v in op._params.items():  # noqa: SLF001
                 want = (1,) if k == "seed" else (b,)
                 if tuple(v.shape) != want:
@@ -410,6 +424,11 @@ class Record:
         if not err <= tol:  # params and matrix are finite here; an overflow to inf or NaN still fails
             raise ValueError(f"record matrix disagrees with its ops' params by {err!r} (> {tol!r}): "
                              f"the record was edited or is not from Record.to_dict()")
+
+    def __reduce__(self) -> tuple:
+        """Pickle, ``torch.save`` and deepcopy (a DataLoader worker's records): rebuilt through the
+        constructor, so an unpickled record is checked like one from :meth:`from_dict`."""
+        return (Record, (self.size, self._matrix, self.ops, dict(self.options)))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Record):

@@ -61,8 +61,8 @@ def _check_p(p: float) -> float:
     return float(p)
 
 
-def _check_range(name: str, value, low: float | None = None, high: float | None = None) -> tuple[float, float]:
-    """Validate a ``(lo, hi)`` parameter range, naming the parameter in the error."""
+def _check_range(name: str, value) -> tuple[float, float]:
+    """Validate a ``(lo, hi)`` parameter range of finite numbers, naming the parameter in the error."""
     try:
         lo, hi = (float(v) for v in value)
         if not all(is_number(v) for v in value):
@@ -73,9 +73,12 @@ def _check_range(name: str, value, low: float | None = None, high: float | None 
         raise ValueError(f"{name} must be finite, got {value!r}")
     if lo > hi:
         raise ValueError(f"{name} is reversed: lo={lo} > hi={hi}")
-    if (low is not None and lo < low) or (high is not None and hi > high):
-        raise ValueError(f"{name} must lie within [{low}, {high}], got ({lo}, {hi})")
     return lo, hi
+
+
+def _interval(lo: float, hi: float, open_low: bool) -> str:
+    """``[0, 1]``, ``(0, 1]``, ``(0, inf)``: how an error message writes a domain."""
+    return f"{'(' if open_low or math.isinf(lo) else '['}{lo:g}, {hi:g}{')' if math.isinf(hi) else ']'}"
 
 
 def _seed(generator: torch.Generator) -> torch.Tensor:
@@ -113,8 +116,13 @@ class Transform:
         return params
 
     @classmethod
+    def record_codes(cls) -> tuple[str, ...]:
+        """The codes a record of this transform may carry (:attr:`code`; a resize's depend on its range)."""
+        return (cls.code,)
+
+    @classmethod
     def param_keys(cls) -> tuple[str, ...]:
-        """The entries ``sample`` returns, which a record of this transform must hold."""
+        """The entries ``sample`` returns, which a record of this transform must hold (and no others)."""
         return ("applied", cls.param) + (("seed",) if cls.seeded else ())
 
     @classmethod
@@ -122,10 +130,9 @@ class Transform:
         """A constructor's ``(lo, hi)`` checked against :attr:`domain`, the same bounds a record's
         parameters are checked against (:meth:`check_params`)."""
         lo_d, hi_d = cls.domain
-        low = None if cls.domain_excludes_low or math.isinf(lo_d) else lo_d
-        lo, hi = _check_range(name, value, low, None if math.isinf(hi_d) else hi_d)
-        if cls.domain_excludes_low and lo <= lo_d:
-            raise ValueError(f"{name} must be > {lo_d:g}, got ({lo}, {hi})")
+        lo, hi = _check_range(name, value)
+        if lo < lo_d or (cls.domain_excludes_low and lo <= lo_d) or hi > hi_d:
+            raise ValueError(f"{name} must lie within {_interval(lo_d, hi_d, cls.domain_excludes_low)}, got ({lo}, {hi})")
         return lo, hi
 
     @classmethod
@@ -500,6 +507,10 @@ class Resize(GeometricTransform):
     @property
     def codes(self) -> tuple[str, ...]:
         return tuple(self.code.split("+"))
+
+    @classmethod
+    def record_codes(cls) -> tuple[str, ...]:
+        return ("RZD", "RZU", "RZD+RZU")
 
     def without(self, codes):
         if not set(self.codes) & set(codes):

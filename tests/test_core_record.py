@@ -456,3 +456,65 @@ def test_record_apply_checks_a_sparse_map_like_the_pipeline() -> None:
     with pytest.raises(ValueError, match="image"):
         record.apply(image, "image")
     assert record.apply(sp, "label").shape == sp.shape  # labels hold anything
+
+
+# --------------------------------------------------------------------------- pickling, whole truth
+
+
+def test_a_record_pickles_deep_copies_and_saves() -> None:
+    """A DataLoader worker's records cross processes by pickle; torch.save and deepcopy use it too."""
+    import copy
+    import io
+    import pickle
+
+    pipe = augundo.preset("kitti-completion")
+    batch = make_batch()
+    _, record = pipe(batch, generator=3)
+    buf = io.BytesIO()
+    torch.save(record, buf)
+    buf.seek(0)
+    copies = [pickle.loads(pickle.dumps(record)), copy.deepcopy(record), torch.load(buf, weights_only=False)]
+    pred = torch.rand(3, 1, 48, 96)
+    for c in copies:
+        assert c == record and c.ops == record.ops and dict(c.options) == dict(record.options)
+        assert all(torch.equal(a, b) for a, b in zip(c.undo(pred), record.undo(pred)))
+        assert torch.equal(pipe.replay(batch, c)["image"], pipe.replay(batch, record)["image"])
+    assert copy.deepcopy(record.ops[0]) == record.ops[0]
+
+
+def test_from_dict_refuses_a_wrong_code_and_params_the_op_does_not_draw() -> None:
+    d, _ = _dict()
+    d["ops"][1]["code"] = "ZZZ"
+    with pytest.raises(ValueError, match=r"op 1 \(Translate\) has the code 'ZZZ'"):
+        augundo.Record.from_dict(d)
+    d, _ = _dict()
+    d["ops"][2]["params"]["bogus"] = d["ops"][2]["params"]["angle"]
+    with pytest.raises(ValueError, match=r"op 2 \(Rotate\) has the params \['bogus'\]"):
+        augundo.Record.from_dict(d)
+    for scale, code in (((0.8, 1.2), "RZD+RZU"), ((0.8, 0.9), "RZD"), ((1.1, 1.2), "RZU")):  # a resize's code is its range's
+        d, _ = _dict([Resize(scale, p=1.0)])
+        assert augundo.Record.from_dict(d).ops[0].code == code
+
+
+def test_the_constructor_refuses_ops_that_are_not_op_records_and_takes_numpy_flags() -> None:
+    with pytest.raises(TypeError, match="op 0 must be an OpRecord, got dict"):
+        augundo.Record((4, 4), torch.eye(3, dtype=torch.float64)[None], ops=[{"name": "HorizontalFlip"}])
+    record = augundo.Record((4, 4), torch.eye(3, dtype=torch.float64)[None], options={"scale_depth": np.True_})
+    assert record.options["scale_depth"] is True
+
+
+def test_an_extra_sparse_key_with_several_channels_is_refused_by_name_before_any_work() -> None:
+    pipe = augundo.Pipeline([augundo.Brightness(p=1.0)], extra={"s2": "sparse"})
+    with pytest.raises(ValueError, match=r"s2: a sparse map must be \(B,1,H,W\)"):
+        pipe({"image": torch.rand(1, 3, 8, 8), "s2": torch.zeros(1, 2, 8, 8)})
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: augundo.ResizeDown((0.8, 1.2)), r"scale must lie within \(0, 1\], got \(0.8, 1.2\)"),
+    (lambda: augundo.Resize((0.0, 1.2)), r"scale must lie within \(0, inf\), got \(0.0, 1.2\)"),
+    (lambda: augundo.ResizeUp((0.9, 1.2)), r"scale must lie within \[1, inf\), got \(0.9, 1.2\)"),
+    (lambda: augundo.Rotate((-200.0, 3.0)), r"degrees must lie within \[-180, 180\]"),
+])
+def test_a_range_outside_the_domain_names_the_domain(make, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        make()

@@ -213,13 +213,25 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def seed_list(text: str) -> list[int]:
+    """``--seeds 0,1,2``: distinct integers >= 0, at least one (argparse reports the message)."""
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seeds like 0,1,2, got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds >= 0 like 0,1,2, got {text!r}")
+    return seeds
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", default="data/world64", help="the synthetic world (python -m integrations.world)")
     p.add_argument("--out", default="runs/prune_study", help="runs, logs, results.csv, table.md")
     p.add_argument("--table", default=None, help="markdown table file (default: OUT/table.md)")
     p.add_argument("--dense-root", default=None, help="dense runs already trained as DIR/<all|none>-s<seed>/")
-    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--seeds", default="0,1,2", type=seed_list,
+                   help="the seeds to run, a comma-separated list (ablate's --seeds is a count: 3 there is 0,1,2 here)")
     p.add_argument("--augs", default="all,none", help="all = --aug augundo, none = --aug none")
     p.add_argument("--methods", default="dense-continued,irregular,filter,pattern",
                    help="besides the dense run: dense-continued, irregular, filter, pattern, pattern+connectivity")
@@ -245,7 +257,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
-    a.seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
     a.augs = [t for t in a.augs.split(",") if t.strip()]
     a.methods = [m for m in a.methods.split(",") if m.strip()]
     bad = [t for t in a.augs if t not in AUGS] + [m for m in a.methods if m not in (*METHODS[1:], "pattern+connectivity")]

@@ -14,6 +14,7 @@ A trainer subclasses it, sets ``opts`` and ``out``, and writes :meth:`~TrainLoop
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -88,6 +89,9 @@ class TrainLoop:
             log.start()
             val_log.start()
             self.on_fresh_start()
+        if has_last and self.step >= opts.steps and writer:
+            print(f"{self.out}: already at step {self.step} of --steps {opts.steps}: nothing to train "
+                  "(pass a larger --steps to train on)", file=sys.stderr)
         bar = self._progress_bar() if writer else None
         steps = self.train_steps()
         while self.step < opts.steps and not self.stopped:

@@ -227,3 +227,38 @@ def test_trapped_reads_the_end_of_a_log(tmp_path):
     assert trapped(log([(0.01, 0.0)] * 3, header="step,loss,photo,skipped")) is None  # no diagnostics
     assert trapped(tmp_path / "missing.csv") is None
     assert trapped_count([True, False, None, True]) == "2/3" and trapped_count([None]) == "-"
+
+
+def _copy_of(done: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(done, tmp_path / "abl"))
+
+
+def test_a_damaged_config_of_a_finished_run_is_named(done, tiny_world, tmp_path, capsys):
+    out = _copy_of(done, tmp_path)
+    (out / "runs" / "no-ROT-s1" / "config.json").write_text("")
+    assert ablate.main(_argv(tiny_world, out)) == 1  # was: ValueError "too many values to unpack" (a traceback)
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1 and "no-ROT-s1/config.json" in err, err
+
+
+def test_a_damaged_metrics_file_is_named_by_collect_and_redone_by_a_rerun(done, tiny_world, tmp_path, capsys):
+    out = _copy_of(done, tmp_path)
+    metrics = out / "runs" / "all-s0" / "eval" / "metrics.json"
+    metrics.write_text(metrics.read_text()[:20])  # cut short by a crash
+    assert ablate.main(["--collect", str(out)]) == 1  # was: a JSONDecodeError without the file
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(metrics) in err and "not JSON" in err, err
+    assert not ablate.is_done(metrics.parents[1])
+    assert ablate.main(_argv(tiny_world, out)) == 0  # the run is evaluated again (was: counted as done)
+    assert json.loads(metrics.read_text())["depth"]["abs_rel"] > 0
+
+
+def test_a_log_with_a_damaged_value_is_named(tmp_path):
+    from integrations.sc_depth.stats import trapped
+
+    log = tmp_path / "log.csv"
+    log.write_text("step,loss,t_fwd,t_norm\n1,0.5,abc,0.01\n")
+    with pytest.raises(ValueError, match=r"log\.csv: a t_fwd or t_norm value is not a number"):
+        trapped(log)

@@ -382,3 +382,113 @@ def test_vo_lengths_must_name_a_positive_length(lengths, capsys):
         assert stop.value.code == 2 and "positive integers" in capsys.readouterr().err
     assert build_parser().parse_args(["--data", "d", "--checkpoint", "c", "--out", "o",
                                       "--vo-lengths", "5, 10"]).vo_lengths == (5, 10)
+
+
+def _edited(run: Path, dst: Path, edit) -> Path:
+    """A copy of the run folder whose last.pt went through ``edit(checkpoint dict)``."""
+    import torch
+
+    copy = Path(shutil.copytree(run, dst))
+    ckpt = torch.load(copy / "last.pt", weights_only=False)
+    edit(ckpt)
+    torch.save(ckpt, copy / "last.pt")
+    return copy
+
+
+def _short_moment(ckpt: dict) -> None:
+    import torch
+
+    state = ckpt["optimizer"]["state"][next(iter(ckpt["optimizer"]["state"]))]
+    state["exp_avg"] = torch.zeros(3)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (_short_moment, "its optimizer state does not fit this run"),  # was a glibc abort inside the fused Adam
+    (lambda c: c.update(skips={"in_a_row": "abc"}), "its 'skips' entry: invalid literal"),  # was unnamed
+    (lambda c: c.update(options="abc"), "its 'options' entry is a str"),
+])
+def test_resume_names_a_damaged_entry_of_last_pt(run, tmp_path, capsys, tiny_world, edit, needle):
+    copy = _edited(run, tmp_path / "copy", edit)
+    assert cli(["train", "--data", str(tiny_world), "--out", str(copy), *TRAIN, "--steps", "2", "--resume"]) == 1
+    assert needle in one_line_naming(capsys, str(copy / "last.pt"))
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda c: c.update(options="abc"), "its 'options' entry is a str"),  # was an AttributeError traceback
+    (lambda c: c.update(options={"num_layers": "x"}), "num_layers 'x', not 18 or 50"),
+])
+def test_init_and_export_name_a_checkpoint_with_damaged_options(run, tmp_path, capsys, tiny_world, edit, needle):
+    copy = _edited(run, tmp_path / "copy", edit)
+    assert cli(["train", "--data", str(tiny_world), "--out", str(tmp_path / "r"), *TRAIN, "--init", str(copy)]) == 1
+    assert needle in one_line_naming(capsys, str(copy / "last.pt"))
+    assert cli(["export", "--checkpoint", str(copy), "--out", str(tmp_path / "x.pt")]) == 1
+    assert needle in one_line_naming(capsys, str(copy / "last.pt"))
+
+
+def test_export_names_what_is_wrong_in_one_line(run, tmp_path, capsys):
+    import torch
+
+    assert cli(["export", "--checkpoint", str(run), "--out", str(tmp_path / "e.pt")]) == 0
+    capsys.readouterr()
+    assert cli(["export", "--checkpoint", str(tmp_path / "e.pt"), "--out", str(tmp_path / "f.pt")]) == 1
+    assert "already an export file" in one_line_naming(capsys, "e.pt")
+    assert cli(["export", "--checkpoint", str(run), "--out", str(tmp_path / "e.pt"), "--shrink"]) == 1
+    assert "needs a filter-pruned run" in one_line_naming(capsys, "last.pt")
+    assert cli(["export", "--checkpoint", str(run), "--out", str(tmp_path)]) == 1  # was IsADirectoryError
+    assert "is a folder" in one_line_naming(capsys, str(tmp_path))
+    swapped = _edited(run, tmp_path / "swapped", lambda c: c.update(depth_net=c["pose_net"]))
+    assert cli(["export", "--checkpoint", str(swapped), "--out", str(tmp_path / "g.pt")]) == 1  # was load_state_dict's
+    assert "'depth_net' weights do not fit" in one_line_naming(capsys, "last.pt")
+    assert torch.load(tmp_path / "e.pt", weights_only=False)["format"] == "sc_depth-export-1"
+
+
+def test_eval_on_cuda_without_a_gpu_is_one_line(run, tmp_path, capsys, tiny_world):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(run), "--out", str(tmp_path / "e"),
+                "--device", "cuda"]) == 1  # was: AssertionError "Torch not compiled with CUDA enabled"
+    assert "no CUDA device" in one_line_naming(capsys, "--device cuda")
+
+
+def test_a_non_finite_pose_names_its_line(data, tmp_path, capsys):
+    poses = data / "seq_00" / "poses.txt"
+    lines = poses.read_text().splitlines()
+    lines[1] = " ".join(["nan"] + lines[1].split()[1:])
+    poses.write_text("\n".join(lines) + "\n")
+    assert cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN]) == 1
+    assert "line 2 holds a value that is not finite" in one_line_naming(capsys, "poses.txt")  # was "got 12 a line"
+
+
+def test_an_image_saved_as_a_depth_map_is_called_what_it_is(data, run, tmp_path, capsys):
+    target = data / "seq_02" / "000004.npy"
+    target.write_bytes((data / "seq_02" / "000004.jpg").read_bytes())
+    assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
+                "--vo-lengths", "2,4"]) == 1
+    line = one_line_naming(capsys, "000004.npy")
+    assert "not a .npy array (a file that starts with b'\\xff\\xd8" in line and "pickled" not in line, line
+
+
+def test_a_resume_past_steps_says_there_is_nothing_to_train(run, tmp_path, capsys, tiny_world):
+    copy = Path(shutil.copytree(run, tmp_path / "copy"))
+    before = (copy / "log.csv").read_text()
+    assert cli(["train", "--data", str(tiny_world), "--out", str(copy), *TRAIN, "--resume"]) == 0
+    assert "already at step 1 of --steps 1: nothing to train" in capsys.readouterr().err
+    assert (copy / "log.csv").read_text() == before
+
+
+def test_a_frame_of_another_size_is_named(data, run, tmp_path, capsys):
+    import cv2
+
+    target = data / "seq_00" / "000003.jpg"
+    image = cv2.imread(str(target))
+    cv2.imwrite(str(target), cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2)))
+    assert cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN, "--steps", "3"]) == 1
+    assert "but the frames beside it are" in one_line_naming(capsys, "000003.jpg")  # was trained on, K rescaled
+    target = data / "seq_02" / "000004.jpg"  # the test sequence, evaluated frame by frame
+    image = cv2.imread(str(target))
+    cv2.imwrite(str(target), cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2)))
+    assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
+                "--vo-lengths", "2,4"]) == 1
+    assert "but the sequence's first frame is" in one_line_naming(capsys, "000004.jpg")

@@ -212,3 +212,50 @@ def test_export_help_shows_every_default(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "--shrink" in text and text.count("default:") + text.count("(required)") >= 3
 
+
+
+def _edited_checkpoint(src: Path, dst: Path, edit) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    ckpt = torch.load(dst / "last.pt", weights_only=False)
+    edit(ckpt)
+    torch.save(ckpt, dst / "last.pt")
+    return dst
+
+
+def _wrong_shaped_mask(ckpt: dict) -> None:
+    name = next(iter(ckpt["pruning"]["masks"]))
+    ckpt["pruning"]["masks"][name] = ckpt["pruning"]["masks"][name][:3]
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (_wrong_shaped_mask, "the masks of"),  # was a raw IndexError from inside apply_masks
+    (lambda c: c["pruning"].update(rho="abc"), "rho and gap ('abc'"),  # was a bare "could not convert string"
+    (lambda c: c["pruning"].update(phase=[1]), "unknown pruning phase [1]"),
+    (lambda c: c["pruning"]["masks"].pop(next(iter(c["pruning"]["masks"]))), "masks lacks the layers"),
+])
+def test_resume_names_a_damaged_pruning_state(runs, tmp_path, capsys, edit, needle):
+    from integrations.sc_depth.__main__ import main as cli
+
+    run = _edited_checkpoint(runs["filter"], tmp_path / "run", edit)
+    argv = ["train", "--data", str(runs["world"]), "--out", str(run), "--resume", "--size", "64x96",
+            "--batch-size", "1", "--steps", "6", "--checkpoint-every", "100", "--val-every", "1", "--val-frames", "2",
+            "--min-valid", "100", "--no-progress", "--max-frames", "8", "--aug", "none", "--prune", "filter",
+            "--admm-steps", "2", "--finetune-steps", "2", "--admm-every", "1", "--init", str(runs["dense"])]
+    assert cli(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert str(run / "last.pt") in err and "'pruning' entry" in err and needle in err, err
+
+
+def test_export_shrink_names_a_wrong_shaped_mask(runs, tmp_path):
+    run = _edited_checkpoint(runs["filter"], tmp_path / "run", _wrong_shaped_mask)
+    with pytest.raises(ValueError, match=r"last\.pt: its pruning mask '.*' is \(3, "):
+        ex.export(run, tmp_path / "small.pt", shrink_filters=True)
+
+
+def test_export_of_an_export_file_is_refused_by_name(runs, tmp_path):
+    ex.export(runs["filter"], tmp_path / "small.pt", shrink_filters=True)
+    with pytest.raises(ValueError, match=r"small\.pt: already an export file"):  # was a load_state_dict traceback
+        ex.export(tmp_path / "small.pt", tmp_path / "again.pt")

@@ -540,3 +540,20 @@ def test_a_run_killed_after_its_first_validation_can_resume(world, tmp_path, mon
     monkeypatch.setattr(Trainer, "train_step", real)
     train(opts(world, run, aug="none", steps=3, val_every=1, checkpoint_every=100, resume=True))
     assert [r["step"] for r in read_log(run)] == ["1", "2", "3"]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--photo-weight", "nan"], "--photo-weight must be a finite number, got nan"),  # NaN passed every range check
+    (["--smooth-weight", "-1"], "--smooth-weight must be >= 0.0, got -1.0"),
+    (["--geometry-weight", "inf"], "--geometry-weight must be a finite number, got inf"),
+    (["--lr", "inf"], "--lr must be a finite number, got inf"),
+    (["--seed", "99999999999999999999"], "--seed must be <= 9223372036854775807"),  # was an Overflow from torch
+    (["--seed", "-1"], "--seed must be >= 0"),
+    (["--aug", "none", "--preset", "nonexist"], "nonexist"),  # was accepted, and written to config.json
+])
+def test_out_of_range_flags_exit_with_a_message(tiny_world, tmp_path, capsys, argv, needle):
+    from integrations.sc_depth.options import parse_train
+
+    with pytest.raises(SystemExit) as e:
+        parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "x")] + argv)
+    assert e.value.code == 2 and needle in capsys.readouterr().err

@@ -36,7 +36,8 @@ class DeepVOOptions:
     min_length: int = option(5, "shortest sub-sequence, in frames", low=2)
     max_length: int = option(15, "longest sub-sequence, in frames", low=2)
     size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32", type=size_arg, metavar="HxW")
-    seed: int = option(0, "seed of the initialisation, the clips, the augmentations and dropout")
+    seed: int = option(0, "seed of the initialisation, the clips, the augmentations and dropout", low=0,
+                       high=2**63 - 1)
     train_sequences: list[str] | None = option(None, "sequences to train on", type=csv_arg, metavar="A,B",
                                                shown="the names in train.txt")
     max_frames: int | None = option(None, "keep the first N frames of each sequence", low=3, metavar="N",

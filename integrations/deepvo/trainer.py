@@ -102,8 +102,8 @@ class DeepVOTrainer(TrainLoop):
             load_weights(self.net, opts.pretrained)
         self.optimizer = make_optimizer(opts, self.net.parameters())
         self.aug = PhotometricAug() if opts.aug == "photometric" else None
-        self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + 1)
-        self.clip_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + 2)
+        self.aug_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + 1) % 2**64)
+        self.clip_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + 2) % 2**64)
         self.step, self.best, self.since_best, self.stopped = 0, math.inf, 0, False
 
     # ------------------------------------------------------------------ one step (Eq. 5)

@@ -160,8 +160,24 @@ def eval_argv(job: Job, data: str, eval_opts: list[str]) -> list[str]:
     return ["--data", data, "--checkpoint", str(job.folder), "--out", str(job.folder / "eval"), *eval_opts]
 
 
+def read_json(path: Path) -> dict:
+    """A JSON object from a run folder; ValueError naming the file when it is damaged (a run cut short)."""
+    try:
+        data = json.loads(path.read_bytes().decode())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: damaged, not JSON ({e}); delete it to rerun that step") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: holds a JSON {type(data).__name__}, not an object; delete it to rerun that step")
+    return data
+
+
 def is_done(folder: Path) -> bool:
-    return (folder / "eval" / "metrics.json").is_file()
+    """The run has its evaluation (a damaged ``metrics.json``, left by a crash, does not count)."""
+    try:
+        read_json(folder / "eval" / "metrics.json")
+    except (FileNotFoundError, ValueError):
+        return False
+    return True
 
 
 def run_job(job: Job, data: str, preset: str, train_opts: list[str], eval_opts: list[str],
@@ -232,9 +248,9 @@ def read_run(folder: Path) -> dict | None:
     row: dict = {"variant": v.label, "folder": folder.name, "aug": v.aug, "disabled": "+".join(v.disable),
                  "degree": f"{v.degree[0]}:{v.degree[1]:g}" if v.degree else "", "seed": int(m.group("seed")),
                  "steps": last_step(folder / "log.csv"), "trapped": trapped(folder / "log.csv")}
-    result = json.loads((folder / "result.json").read_text()) if (folder / "result.json").is_file() else {}
+    result = read_json(folder / "result.json") if (folder / "result.json").is_file() else {}
     metrics_file = folder / "eval" / "metrics.json"
-    metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else None
+    metrics = read_json(metrics_file) if metrics_file.is_file() else None
     depth = (metrics or {}).get("depth", {})
     odometry = (metrics or {}).get("odometry", {})
     row.update({k: depth.get(k, math.nan) for k in DEPTH_KEYS})
@@ -394,7 +410,7 @@ def _row_order(row: dict, codes: list[str]) -> tuple:
 def _codes_from_config(runs: Path) -> list[str]:
     """The preset's codes, read from the first augundo run's config.json."""
     for cfg in sorted(runs.glob("*/config.json")):
-        data = json.loads(cfg.read_text())
+        data = read_json(cfg)
         if data.get("aug") in ("augundo", "naive") and data.get("preset"):
             return preset_codes(data["preset"])
     return []
@@ -505,7 +521,11 @@ def main(argv: list[str]) -> int:
         for j in jobs:
             print(dry_run_line(j, args, rest, eval_opts))
         return 0
-    return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset))
+    try:
+        return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset))
+    except (FileNotFoundError, ValueError) as e:  # a damaged file of an earlier run, named
+        print(f"error: {e}", file=sys.stderr)
+        return 1
 
 
 def planned_differences(job: Job, data: str, preset: str, train_opts: list[str]) -> dict:
@@ -519,8 +539,8 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
         return {}
     try:
         have = read_config(config)
-    except (FileNotFoundError, ValueError) as e:
-        return {"config.json": str(e)}
+    except (FileNotFoundError, ValueError) as e:  # a finished run's damaged config: say so, do not guess
+        raise ValueError(str(e) if str(config) in str(e) else f"{config}: {e}") from None
     want = train_options(train_argv(job, data, preset, train_opts)).__dict__
     # where the run lives, and the options a --resume may change that do not change what it computes
     ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})

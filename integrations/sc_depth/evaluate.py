@@ -28,10 +28,11 @@ from ..args import check_size, csv_arg, length_list_arg, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
+from .distributed import device_for
 from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
 from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
-from .runfiles import checkpoint_options, load_weights, read_checkpoint
+from .runfiles import checkpoint_layers, checkpoint_options, first_line, load_weights, read_checkpoint
 from .tta import TTA_AUGS, predict_depth
 
 DEFAULT_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
@@ -52,14 +53,16 @@ def find_checkpoint(path: str | Path) -> Path:
 def load_networks(path: Path, device: torch.device) -> tuple[DispResNet, PoseResNet, dict]:
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
     opts = checkpoint_options(ckpt, path)
+    layers = checkpoint_layers(ckpt, path)
     if ckpt.get("channels"):  # an `export --shrink` file: the shrunk networks
         from .pruning.shrink import build_networks
 
-        return (*build_networks(ckpt, device), opts)
-    layers = opts.get("num_layers", 18)
-    if layers not in (18, 50):
-        raise ValueError(f"{path}: its options say num_layers {layers!r}; SC-Depth's depth encoder is ResNet 18 or 50")
-    depth_net = DispResNet(int(layers)).to(device)
+        try:
+            return (*build_networks(ckpt, device), opts)
+        except (KeyError, TypeError, AttributeError, IndexError, RuntimeError, ValueError) as e:
+            raise ValueError(f"{path}: its shrunk networks cannot be built ({first_line(e)}): the file is "
+                             "damaged or not an `export --shrink` file") from None
+    depth_net = DispResNet(layers).to(device)
     pose_net = PoseResNet(18).to(device)
     load_weights(depth_net, ckpt["depth_net"], path, "depth_net")
     load_weights(pose_net, ckpt["pose_net"], path, "pose_net")
@@ -130,7 +133,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     """Evaluate and write EVAL/; returns the metrics dict (``align``: see the module doc)."""
     if align not in ALIGNS:
         raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
-    dev = torch.device(device)
+    dev = device_for(device, 0)
     ckpt_path = find_checkpoint(checkpoint)
     depth_net, pose_net, opts = load_networks(ckpt_path, dev)
     if size is None:

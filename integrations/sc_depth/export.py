@@ -9,14 +9,15 @@ input channels that read them are deleted, so the networks are really smaller an
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 
+from .cli import user_errors_as_one_line
 from .model.networks import DispResNet, PoseResNet
+from .pruning.layers import encoder_of
 from .pruning.shrink import NET_KEYS, kept_channels, shrink
-from .runfiles import atomic_write, read_checkpoint
+from .runfiles import atomic_write, checkpoint_layers, checkpoint_options, load_weights, read_checkpoint
 
 __all__ = ["export", "main"]
 
@@ -29,30 +30,65 @@ def _checkpoint_path(path: str | Path) -> Path:
 
 
 def export(checkpoint: str | Path, out: str | Path, shrink_filters: bool = False) -> dict:
-    """Write the export file; returns it (``channels``: the kept filters per shrunk layer, or None)."""
+    """Write the export file; returns it (``channels``: the kept filters per shrunk layer, or None).
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        ValueError: naming the file, when it is damaged, not a run's checkpoint (an export file
+            itself: export from the run), or, with ``shrink_filters``, not filter-pruned; or when
+            ``out`` is a folder.
+    """
     path = _checkpoint_path(checkpoint)
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; name the file to write")
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
-    opts = ckpt.get("options", {})
-    pruning = ckpt.get("pruning")
-    channels = None
-    nets = {"depth_net": DispResNet(int(opts.get("num_layers", 18))), "pose_net": PoseResNet(18)}
+    if ckpt.get("format") == FORMAT:
+        raise ValueError(f"{path}: already an export file; export from the run folder or its last.pt")
+    opts = checkpoint_options(ckpt, path)
+    nets = {"depth_net": DispResNet(checkpoint_layers(ckpt, path)), "pose_net": PoseResNet(18)}
     for k, net in nets.items():
-        net.load_state_dict(ckpt[k])
+        load_weights(net, ckpt[k], path, k)
+    pruning = ckpt.get("pruning")
+    if pruning is not None and not isinstance(pruning, dict):
+        raise ValueError(f"{path}: its 'pruning' entry is a {type(pruning).__name__}, not a pruning state: "
+                         "the file is damaged or not an SC-Depth checkpoint")
+    channels = None
     if shrink_filters:
         if pruning is None or pruning.get("method") != "filter" or pruning.get("phase") != "finetune":
             what = "not pruned" if pruning is None else f"--prune {pruning.get('method')}, phase {pruning.get('phase')}"
             raise ValueError(f"--shrink needs a filter-pruned run after hard pruning; {path} is {what}")
-        channels = kept_channels(pruning["masks"])
+        channels = _kept(pruning.get("masks"), nets, path)
         for net_name, kept in channels.items():
             shrink(nets[NET_KEYS[net_name]], kept)
     result = {"format": FORMAT, "options": opts, "step": ckpt.get("step"), "channels": channels,
               "pruning": None if pruning is None else {"method": pruning.get("method"), "phase": pruning.get("phase")},
               **{k: n.state_dict() for k, n in nets.items()}}
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(out, lambda f: torch.save(result, f))
     result["parameters"] = {k: sum(p.numel() for p in n.parameters()) for k, n in nets.items()}
     return result
+
+
+def _kept(masks: object, nets: dict[str, torch.nn.Module], path: Path) -> dict[str, dict[str, list[int]]]:
+    """The kept filters of each pruned layer; ValueError naming the file when a mask is missing,
+    names no layer of the networks, or has another shape than that layer's weight."""
+    if not isinstance(masks, dict) or not masks:
+        raise ValueError(f"{path}: its pruning state has no masks: the file is damaged")
+    for name, mask in masks.items():
+        try:
+            net_name, key = name.split(".", 1)
+            stage_block, slot = key.rsplit(".", 1)
+            stage, i = stage_block.split(".")
+            weight = getattr(getattr(encoder_of(nets[NET_KEYS[net_name]]), stage)[int(i)], slot).weight
+        except (AttributeError, KeyError, IndexError, ValueError, TypeError):
+            raise ValueError(f"{path}: its pruning mask {name!r} names no layer of the networks: the file is "
+                             "damaged") from None
+        if not isinstance(mask, torch.Tensor) or mask.shape != weight.shape:
+            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
+            raise ValueError(f"{path}: its pruning mask {name!r} is {shape}, the layer's weight "
+                             f"{tuple(weight.shape)}: the file is damaged")
+    return kept_channels(masks)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,11 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
-    try:
+
+    def work() -> None:
         result = export(a.checkpoint, a.out, a.shrink)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    sizes = ", ".join(f"{k} {v:,} parameters" for k, v in result["parameters"].items())
-    print(f"wrote {a.out} ({'shrunk' if result['channels'] else 'dense with zeros'}: {sizes})")
-    return 0
+        sizes = ", ".join(f"{k} {v:,} parameters" for k, v in result["parameters"].items())
+        print(f"wrote {a.out} ({'shrunk' if result['channels'] else 'dense with zeros'}: {sizes})")
+
+    return user_errors_as_one_line(work)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import types
 import typing
@@ -73,7 +74,7 @@ class TrainOptions:
     steps: int = option(1000, "total optimisation steps", low=1, resumable=True)
     batch_size: int = option(4, "snippets per step (per process under torchrun)", low=1)
     size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32", type=size_arg, metavar="HxW")
-    seed: int = option(0, "seed of the initialisation, the batch order and the augmentations")
+    seed: int = option(0, "seed of the initialisation, the batch order and the augmentations", low=0, high=2**63 - 1)
     train_sequences: list[str] | None = option(None, "sequences to train on", type=csv_arg, metavar="A,B",
                                                shown="the names in train.txt")
     max_frames: int | None = option(None, "keep the first N frames of each sequence", low=3, metavar="N",
@@ -92,9 +93,9 @@ class TrainOptions:
     pose_pretrained: str | None = option(None, "ImageNet ResNet18 state_dict for the pose net (needed with "
                                          "--pretrained and --num-layers 50)", metavar="PATH",
                                          shown="--pretrained with --num-layers 18")
-    photo_weight: float = option(1.0, "alpha of Eq. 3.8 (photometric)")
-    smooth_weight: float = option(0.1, "beta of Eq. 3.8 (smoothness)")
-    geometry_weight: float = option(0.5, "gamma of Eq. 3.8 (geometry consistency)")
+    photo_weight: float = option(1.0, "alpha of Eq. 3.8 (photometric)", low=0.0)
+    smooth_weight: float = option(0.1, "beta of Eq. 3.8 (smoothness)", low=0.0)
+    geometry_weight: float = option(0.5, "gamma of Eq. 3.8 (geometry consistency)", low=0.0)
     num_scales: int = option(1, "depth scales in the loss (release: 1)", low=1, high=4)
     align_corners: bool = option(False, "fix inverse_warp's half-pixel quirk", action="store_true")
     min_valid: int = option(10000, "mean_on_mask threshold: fewer valid pixels give a zero term (release: 10000)",
@@ -273,6 +274,9 @@ def range_problems(opts: Any) -> list[str]:
         if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
         flag = m["flag"] or _flag(f.name)
+        if isinstance(v, float) and not math.isfinite(v):  # NaN passes every comparison below, inf the upper ones
+            problems.append(f"{flag} must be a finite number, got {v}")
+            continue
         if m["low"] is not None and v < m["low"]:
             problems.append(f"{flag} must be >= {m['low']}, got {v}")
         if m["high"] is not None and v > m["high"]:
@@ -343,13 +347,12 @@ def check_options(opts: TrainOptions) -> list[str]:
     from .pruning import check_prune_options
 
     problems += check_prune_options(opts)
-    if opts.aug in ("naive", "augundo"):
-        from .degrees import build_pipeline
+    from .degrees import build_pipeline
 
-        try:
-            build_pipeline(opts.preset, disable=opts.disable, degree=opts.degree)
-        except ValueError as e:
-            problems.append(f"--preset/--disable/--degree: {e}")
+    try:  # checked in every mode: none and standard do not use them, but a typo is still a typo
+        build_pipeline(opts.preset, disable=opts.disable, degree=opts.degree)
+    except ValueError as e:
+        problems.append(f"--preset/--disable/--degree: {e}")
     return problems
 
 

@@ -6,6 +6,8 @@ of step ``s`` depends only on ``s``: a resumed run reads the batches an uninterr
 """
 from __future__ import annotations
 
+import warnings
+
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ..world.layout import TripletDataset, validation_frames
@@ -40,6 +42,10 @@ class RunData:
                              f"--batch-size {opts.batch_size} x {world_size} process(es)")
         self.val_set = validation_frames(opts.data, opts.size, opts.val_frames) \
             if train_set is None and opts.val_every else None
+        if train_set is None and opts.val_every and self.val_set is None and rank == 0:
+            warnings.warn(f"--val-every {opts.val_every}: {opts.data} has no validation frames with depth (no "
+                          "val.txt, or its sequences have no depth maps): no val.csv rows and no best.pt; "
+                          "--val-every 0 silences this", UserWarning, stacklevel=2)
 
     def epoch_from(self, step: int) -> DataLoader:
         """The batches of ``step``'s epoch, from ``step``'s on (this rank's share of that epoch's order)."""

@@ -21,8 +21,9 @@ from typing import IO, Any
 
 import torch
 
-__all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
-           "Checkpoints", "jsonish", "load_init_weights"]
+__all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "checkpoint_layers", "check_optimizer_state",
+           "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
+           "Checkpoints", "jsonish", "load_init_weights", "first_line", "load_weights"]
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
@@ -71,7 +72,7 @@ def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) ->
     return ckpt
 
 
-def _first_line(e: Exception) -> str:
+def first_line(e: Exception) -> str:
     """``Type: first line of the message`` (``...`` when it has more lines)."""
     lines = str(e).strip().splitlines()
     return f"{type(e).__name__}: {lines[0] if lines else ''}{' ...' if len(lines) > 1 else ''}"
@@ -83,7 +84,7 @@ def load_weights(net: torch.nn.Module, state: object, path: Path | str, key: str
     try:
         net.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError, KeyError, ValueError) as e:
-        raise ValueError(f"{path}: its {key!r} weights do not fit the network ({_first_line(e)})") from None
+        raise ValueError(f"{path}: its {key!r} weights do not fit the network ({first_line(e)})") from None
 
 
 def rng_states(generator: torch.Generator) -> dict:
@@ -179,7 +180,7 @@ _NOT_OURS = "the file is damaged or not an SC-Depth checkpoint"
 
 
 def _damaged(path: Path, what: str, e: Exception) -> ValueError:
-    return ValueError(f"{path}: its {what} cannot be restored ({_first_line(e)}): {_NOT_OURS}")
+    return ValueError(f"{path}: its {what} cannot be restored ({first_line(e)}): {_NOT_OURS}")
 
 
 def checkpoint_options(ckpt: dict, path: Path | str) -> dict:
@@ -188,6 +189,14 @@ def checkpoint_options(ckpt: dict, path: Path | str) -> dict:
     if not isinstance(opts, dict):
         raise ValueError(f"{path}: its 'options' entry is a {type(opts).__name__}, not a run's options: {_NOT_OURS}")
     return opts
+
+
+def checkpoint_layers(ckpt: dict, path: Path | str) -> int:
+    """The depth encoder's ResNet depth in a checkpoint's options (18 when they do not say)."""
+    value = checkpoint_options(ckpt, path).get("num_layers", 18)
+    if value not in (18, 50) or isinstance(value, bool):
+        raise ValueError(f"{path}: its options say num_layers {value!r}, not 18 or 50: {_NOT_OURS}")
+    return int(value)
 
 
 class Checkpoints:
@@ -255,12 +264,15 @@ class Checkpoints:
         for k, net in self.nets.items():
             load_weights(net, ckpt[k], path, k)
         try:
+            check_optimizer_state(ckpt["optimizer"], self.optimizer)
             self.optimizer.load_state_dict(ckpt["optimizer"])
-        except (ValueError, KeyError, TypeError, RuntimeError) as e:
-            raise ValueError(f"{path}: its optimizer state does not fit this run ({type(e).__name__}: {e})") from None
+        except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
+            raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
         for k, extra in {**self.extras, **{k: e for k, e in self.optional.items() if k in ckpt}}.items():
-            try:  # an extra's own ValueError (e.g. the pruning schedule) already says what is wrong
+            try:
                 extra.load_state_dict(ckpt[k])
+            except ValueError as e:  # the extra's own check (e.g. the pruning schedule) says what is wrong
+                raise ValueError(f"{path}: its {k!r} entry: {e}") from None
             except (KeyError, TypeError, AttributeError, IndexError, RuntimeError) as e:
                 raise _damaged(path, f"{k!r} entry", e) from None
         damage = (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError)
@@ -277,6 +289,30 @@ class Checkpoints:
             raise _damaged(path, "step and best abs_rel", e) from None
 
 
+def check_optimizer_state(saved: object, optimizer: torch.optim.Optimizer) -> None:
+    """ValueError unless every tensor of a saved optimiser state has its parameter's shape.
+
+    ``Optimizer.load_state_dict`` checks only the parameter counts; a moment of the wrong shape then
+    reaches the fused Adam kernel, which writes out of bounds (a glibc abort, not an exception).
+    """
+    if not isinstance(saved, dict) or not isinstance(saved.get("state"), dict) or not isinstance(
+            saved.get("param_groups"), list):
+        raise ValueError("not an optimizer state_dict (needs 'state' and 'param_groups')")
+    ids = [i for g in saved["param_groups"] for i in g["params"]]
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    if len(ids) != len(params):
+        raise ValueError(f"it holds {len(ids)} parameters, this run's optimiser {len(params)}")
+    by_id = dict(zip(ids, params))
+    for i, entry in saved["state"].items():
+        if i not in by_id or not isinstance(entry, dict):
+            raise ValueError(f"a state entry for parameter {i!r}, which its param_groups do not list")
+        p = by_id[i]
+        for name, v in entry.items():
+            if isinstance(v, torch.Tensor) and v.dim() > 0 and (v.shape != p.shape or not v.is_floating_point()):
+                raise ValueError(f"parameter {i}'s {name!r} is {v.dtype} {tuple(v.shape)}, the parameter "
+                                 f"{p.dtype} {tuple(p.shape)}")
+
+
 def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_layers: int) -> None:
     """``--init RUN``: the networks' weights (and BatchNorm statistics) from RUN/last.pt or a .pt file.
 
@@ -289,7 +325,7 @@ def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_la
     if ckpt.get("channels"):
         raise ValueError(f"--init {p}: an `export --shrink` file (filters deleted, other layer shapes); "
                          "--init needs a run folder or its last.pt, or an export without --shrink")
-    theirs = int(ckpt.get("options", {}).get("num_layers", 18))
+    theirs = checkpoint_layers(ckpt, p)
     if theirs != num_layers:
         raise ValueError(f"--init {p}: a ResNet{theirs} depth encoder, this run has --num-layers {num_layers}")
     for k, net in nets.items():

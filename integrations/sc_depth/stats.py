@@ -77,8 +77,11 @@ def trapped(log_csv: str | Path, window: int = TRAP_WINDOW, ratio: float = TRAP_
     rows = read_log(log_csv)
     if not rows or "t_fwd" not in rows[0]:
         return None
-    pairs = [(float(r["t_fwd"]), float(r["t_norm"])) for r in rows
-             if r.get("t_fwd") not in (None, "") and r.get("t_norm") not in (None, "")]  # a cut row has neither
+    try:
+        pairs = [(float(r["t_fwd"]), float(r["t_norm"])) for r in rows
+                 if r.get("t_fwd") not in (None, "") and r.get("t_norm") not in (None, "")]  # a cut row has neither
+    except ValueError as e:
+        raise ValueError(f"{log_csv}: a t_fwd or t_norm value is not a number ({e}): the log is damaged") from None
     pairs = [p for p in pairs if math.isfinite(p[0]) and math.isfinite(p[1])][-window:]
     if not pairs:
         return None

@@ -60,7 +60,8 @@ class Trainer(TrainLoop):
         self.dp.broadcast(self.nets, with_parameters=True)  # every replica starts from rank 0's weights
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
         self.pipe = build_pipeline(opts.preset, opts.disable, opts.degree) if opts.aug in ("naive", "augundo") else None
-        self.aug_generator = torch.Generator().manual_seed(opts.seed * 1_000_003 + self.rank)
+        # modulo 2^64, the generator's range: the same seed as before for every --seed below 1.8e13
+        self.aug_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + self.rank) % 2**64)
         self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
         self.skips = SkipNonFinite(self.dp, opts.max_bad_steps)  # a non-finite loss skips the step on every rank
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},

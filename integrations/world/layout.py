@@ -122,8 +122,12 @@ def _read_poses(path: Path, n: int) -> np.ndarray:
         raise ValueError(f"{path} is malformed: expected 12 numbers a line ({err})") from None
     if rows.size == 0:
         raise ValueError(f"{path} is empty: expected one line of 12 numbers per frame ({n} frames)")
-    if rows.shape[1] != 12 or not np.all(np.isfinite(rows)):
-        raise ValueError(f"{path} is malformed: expected 12 finite numbers a line, got {rows.shape[1]} a line")
+    if rows.shape[1] != 12:
+        raise ValueError(f"{path} is malformed: expected 12 numbers a line, got {rows.shape[1]} a line")
+    if not np.all(np.isfinite(rows)):
+        bad = int(np.flatnonzero(~np.isfinite(rows).all(1))[0])
+        raise ValueError(f"{path} is malformed: line {bad + 1} holds a value that is not finite "
+                         f"({' '.join(f'{v:g}' for v in rows[bad])})")
     if rows.shape != (n, 12):
         raise ValueError(f"{path} must have one line of 12 numbers per frame ({n} frames), got shape {rows.shape}")
     poses = np.tile(np.eye(4), (n, 1, 1))
@@ -218,6 +222,14 @@ def _png_problem(data: bytes) -> str | None:
 
 def load_depth(path: Path) -> np.ndarray:
     """(H, W) float32 depth in metres from a .npy file (0 = no depth)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(6)
+    except OSError as err:
+        raise ValueError(f"cannot read depth {path} ({err})") from None
+    if head != b"\x93NUMPY":  # numpy would call any other file "pickled (object) data"
+        what = "an empty file" if not head else f"a file that starts with {head!r}"
+        raise ValueError(f"cannot read depth {path}: not a .npy array ({what})")
     try:
         depth = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as err:
@@ -314,6 +326,7 @@ class TripletDataset(Dataset):
         i, t = self.samples[index]
         seq = self.sequences[i]
         images = [load_image(seq.frames[k]) for k in (t - 1, t, t + 1)]
+        _same_size([seq.frames[k] for k in (t - 1, t, t + 1)], images)
         item = {
             "image": image_tensor(images[1], self.size),
             "ref_images": torch.stack([image_tensor(images[0], self.size), image_tensor(images[2], self.size)]),
@@ -323,6 +336,17 @@ class TripletDataset(Dataset):
         if self.with_depth and seq.depth is not None:
             item["depth"] = depth_tensor(load_depth(seq.depth[t]), self.size)
         return item
+
+
+def _same_size(paths: list[Path], images: list[np.ndarray]) -> None:
+    """ValueError naming the frame whose size differs from the others' (cam.txt holds one K for the
+    sequence's stored size, so a frame of another size would be given a wrongly scaled K)."""
+    sizes = [im.shape[:2] for im in images]
+    if len(set(sizes)) > 1:
+        common = max(set(sizes), key=sizes.count)  # of two against one, the one is the odd frame
+        k = next(i for i, sz in enumerate(sizes) if sz != common)
+        raise ValueError(f"image {paths[k]} is {sizes[k][0]}x{sizes[k][1]}, but the frames beside it are "
+                         f"{common[0]}x{common[1]} (a sequence's frames share one size and one cam.txt)")
 
 
 def _common_depth_shape(paths: list[Path]) -> tuple[int, int]:
@@ -360,6 +384,7 @@ class FrameDataset(Dataset):
         self.size = check_size(size)
         self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
         self.native_depth = native_depth
+        self._image_size: tuple[int, int] | None = None  # frame 0's, read on first use
         self._depth_shape = None  # the sequence's depth-map size (batches stack them): that of most maps
         if self.sequence.depth is not None and native_depth:
             self._depth_shape = _common_depth_shape(self.sequence.depth)
@@ -370,6 +395,12 @@ class FrameDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         seq = self.sequence
         image = load_image(seq.frames[index])
+        if self._image_size is None:
+            self._image_size = image.shape[:2] if index == 0 else load_image(seq.frames[0]).shape[:2]
+        if image.shape[:2] != self._image_size:
+            h, w = self._image_size
+            raise ValueError(f"image {seq.frames[index]} is {image.shape[0]}x{image.shape[1]}, but the sequence's "
+                             f"first frame is {h}x{w} (a sequence's frames share one size and one cam.txt)")
         item = {
             "image": image_tensor(image, self.size),
             "intrinsics": torch.from_numpy(scale_intrinsics(seq.K, image.shape[:2], self.size)).float(),

@@ -242,7 +242,9 @@ def _read_state_dict(path: str | os.PathLike[str]) -> dict[str, Tensor]:
     try:
         loaded = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise ValueError(f"load_pretrained: cannot read {os.fspath(path)!r} as a torch state_dict: {exc}") from exc
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""  # torch adds paragraphs of advice
+        raise ValueError(f"load_pretrained: cannot read {os.fspath(path)!r} as a torch state_dict "
+                         f"({type(exc).__name__}: {first})") from exc
     if not isinstance(loaded, Mapping) or not all(isinstance(v, Tensor) for v in loaded.values()):
         raise ValueError(
             f"load_pretrained: {os.fspath(path)!r} must hold a plain state_dict (a mapping of names to tensors), "

@@ -242,10 +242,33 @@ class Pruner:
                                  f"{schedule['finetune_start'] + 1}); resume with --steps >= {schedule['finetune_start']}")
             self.admm_start, self.finetune_start = int(schedule["admm_start"]), int(schedule["finetune_start"])
             self.every = int(schedule["every"])
-        dev = {ly.name: ly.conv.weight.device for ly in self.layers}
-        self.phase, self.rho, self.gap = state["phase"], float(state["rho"]), float(state["gap"])
+        try:
+            rho, gap = float(state["rho"]), float(state["gap"])
+        except (TypeError, ValueError):
+            raise ValueError(f"rho and gap ({state['rho']!r}, {state['gap']!r}) are not numbers") from None
+        weights = {ly.name: ly.conv.weight for ly in self.layers}
+        needed = {"dense": (), "admm": ("Z", "U"), "finetune": ("masks",)}[state["phase"]]
+        loaded = {what: self._layer_tensors(state[what], what, weights, what in needed) for what in ("Z", "U", "masks")}
+        self.phase, self.rho, self.gap = state["phase"], rho, gap
         self.library = state["library"]
-        self.Z = {k: v.to(dev[k]) for k, v in state["Z"].items()}
-        self.U = {k: v.to(dev[k]) for k, v in state["U"].items()}
-        self.masks = {k: v.to(dev[k]) for k, v in state["masks"].items()}
+        self.Z, self.U, self.masks = loaded["Z"], loaded["U"], loaded["masks"]
+
+    @staticmethod
+    def _layer_tensors(saved: object, what: str, weights: dict[str, Tensor], every: bool) -> dict[str, Tensor]:
+        """A saved per-layer dict (Z, U or the masks) on the layers' devices; ValueError unless each
+        entry names a pruned layer and has its weight's shape (and, when ``every``, all layers have one)."""
+        if not isinstance(saved, dict):
+            raise ValueError(f"{what} is a {type(saved).__name__}, not a dict of per-layer tensors")
+        out = {}
+        for k, v in saved.items():
+            w = weights.get(k)
+            if w is None:
+                raise ValueError(f"{what} names {k!r}, which is not one of the pruned layers")
+            if not isinstance(v, Tensor) or v.shape != w.shape:
+                shape = tuple(v.shape) if isinstance(v, Tensor) else type(v).__name__
+                raise ValueError(f"the {what} of {k} is {shape}, the layer's weight {tuple(w.shape)}")
+            out[k] = v.to(w.device)
+        if every and set(out) != set(weights):
+            raise ValueError(f"{what} lacks the layers {sorted(set(weights) - set(out))}")
+        return out
 

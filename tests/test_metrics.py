@@ -193,6 +193,7 @@ def test_depth_over_images_of_different_sizes_is_per_image_over_all_of_them():
         assert m[k] == pytest.approx(np.mean([e[k] for e in each]), rel=1e-12)
     ratios = [e["scale"] for e in each]
     assert m["scale"] == pytest.approx(np.median(ratios)) and m["scale_std"] == pytest.approx(np.std(ratios))
+    assert m["scale_std_rel"] == pytest.approx(np.std(np.array(ratios) / np.median(ratios)))  # the release's "std"
     assert depth_metrics([a_gt], [a_pred]) == depth_metrics(a_gt, a_pred)
     from integrations.sc_depth.evaluate import _depth
 
@@ -449,3 +450,17 @@ def test_plot_depth_comparison(tmp_path):
 def test_doctests_in_module():  # docs/metrics.md runs in tests/test_docs.py
     result = doctest.testmod(M, raise_on_error=False)
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_from_first_pose_makes_the_first_pose_the_identity_and_keeps_the_motion():
+    from integrations.sc_depth.metrics import from_first_pose, relative_poses
+
+    rng = np.random.default_rng(3)
+    poses = np.stack([np.eye(4)] * 5)
+    for i in range(5):
+        c, s = np.cos(0.3 * i + 0.2), np.sin(0.3 * i + 0.2)
+        poses[i, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        poses[i, :3, 3] = rng.normal(size=3) + [3.0, -1.0, 2.0]
+    based = from_first_pose(poses)
+    assert np.allclose(based[0], np.eye(4), atol=1e-12)
+    assert np.allclose(relative_poses(based), relative_poses(poses), atol=1e-12)  # the same motion

@@ -29,7 +29,7 @@ from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
 from .distributed import device_for
-from .metrics import align_trajectory, chain_relative_poses, depth_metrics, odometry_metrics, write_kitti_poses
+from .metrics import align_trajectory, chain_relative_poses, depth_metrics, from_first_pose, odometry_metrics, write_kitti_poses
 from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
 from .runfiles import checkpoint_layers, checkpoint_options, first_line, load_weights, read_checkpoint
@@ -98,11 +98,11 @@ def to_size(x: np.ndarray, size: tuple[int, int], image: bool = False) -> np.nda
     """Resize (N,H,W) depth through inverse depth (as SC-Depth's eval), or (N,3,H,W) images, bilinearly."""
     if tuple(x.shape[-2:]) == tuple(size):
         return x
-    t = torch.from_numpy(np.ascontiguousarray(x)).float()
+    t = torch.from_numpy(np.ascontiguousarray(x))
     if image:
-        return F.interpolate(t, size=tuple(size), mode="bilinear", align_corners=False).clamp(0, 1).numpy()
-    disp = F.interpolate(1.0 / t[:, None], size=tuple(size), mode="bilinear", align_corners=False)
-    return (1.0 / disp[:, 0]).numpy()
+        return F.interpolate(t.float(), size=tuple(size), mode="bilinear", align_corners=False).clamp(0, 1).numpy()
+    disp = F.interpolate(1.0 / t.double()[:, None], size=tuple(size), mode="bilinear", align_corners=False)
+    return (1.0 / disp[:, 0]).to(t.dtype).numpy()  # float64 inside: float32 was off by up to 1e-4 relative
 
 
 def _odometry(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],
@@ -113,7 +113,8 @@ def _odometry(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: 
     except ValueError as e:
         print(f"warning: {name}: no odometry metrics: {e}", file=sys.stderr)
         return {"error": str(e)}
-    aligned, scale = align_trajectory(gt, poses, align=align)
+    gt = from_first_pose(gt)  # as odometry_metrics does, so the picture shows what was measured
+    aligned, scale = align_trajectory(gt, from_first_pose(poses), align=align)
     plots.plot_trajectories(out / f"trajectory_{name}.png", gt, aligned,
                             f"{name}: t_rel {m['t_rel']:.1f}%, r_rel {m['r_rel']:.1f} deg/100m (pred x{scale:.3g})")
     return m

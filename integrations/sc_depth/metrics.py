@@ -33,6 +33,7 @@ __all__ = [
     "depth_metrics",
     "odometry_metrics",
     "align_trajectory",
+    "from_first_pose",
     "umeyama",
     "read_kitti_poses",
     "write_kitti_poses",
@@ -109,7 +110,9 @@ def depth_metrics(
         of pixels with ``max(p/g, g/p) < 1.25, 1.25**2, 1.25**3``), ``mae`` (m), ``imae`` and ``irmse``
         (inverse depth, 1/km: ``1000/p - 1000/g`` with depth in metres, as KITTI depth completion reports),
         ``scale`` (median of the per-image ratios; 1.0 without median scaling), ``scale_std`` (their
-        standard deviation, a scale-consistency indicator), ``n_images`` (images evaluated) and
+        standard deviation), ``scale_std_rel`` (the standard deviation of ratio / scale, the
+        scale-consistency figure SC-SfMLearner-Release's ``eval_depth.py`` prints beside the median),
+        ``n_images`` (images evaluated) and
         ``n_skipped`` (images without a valid pixel).
 
     Raises:
@@ -162,6 +165,7 @@ def depth_metrics(
     out: dict[str, float] = dict(zip(_DEPTH_KEYS, (float(v) for v in np.mean(errors, axis=0))))
     out["scale"] = float(np.median(ratios))
     out["scale_std"] = float(np.std(ratios))
+    out["scale_std_rel"] = float(np.std(np.asarray(ratios) / out["scale"]))  # eval_depth.py's "med | std"
     out["n_images"] = len(errors)
     out["n_skipped"] = total - len(errors)
     return out
@@ -340,6 +344,13 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[
     return rot, mu_d - s * rot @ mu_s, s
 
 
+def from_first_pose(poses: np.ndarray) -> np.ndarray:
+    """Camera-to-world poses re-expressed relative to the first one, ``inv(P_0) @ P_i`` (the first
+    becomes the identity, as KITTI's ground truth starts); (N, 4, 4)."""
+    poses = _check_poses("from_first_pose", poses)
+    return _inv_rigid(poses[0]) @ poses
+
+
 def align_trajectory(gt: np.ndarray, pred: np.ndarray, align: str = "scale") -> tuple[np.ndarray, float]:
     """Align camera-to-world ``pred`` poses ((N, 4, 4) or (N, 3, 4)) to the positions of ``gt`` (same N).
 
@@ -439,8 +450,7 @@ def odometry_metrics(
         raise ValueError(f"odometry_metrics: lengths must be a non-empty sequence of positive numbers, got {lengths}")
     if int(step) != step or step < 1:
         raise ValueError(f"odometry_metrics: step must be a positive integer, got {step}")
-    gt = _inv_rigid(gt[0]) @ gt
-    pred = _inv_rigid(pred[0]) @ pred
+    gt, pred = from_first_pose(gt), from_first_pose(pred)
     pred, scale = align_trajectory(gt, pred, align)
 
     first, last, seg_len = _segment_pairs(gt, lens, int(step))

@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 from integrations.args import csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
+from integrations.sc_depth.ablate import read_json  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import read_sequence, read_split  # noqa: E402
@@ -167,6 +168,9 @@ def run_job(job: Job, logs: Path) -> tuple[str, float, str | None]:
 def ensure_world(a: argparse.Namespace) -> None:
     if (a.data / "test.txt").is_file():
         return
+    if a.data_given and a.data.exists():
+        raise ValueError(f"--data {a.data}: no test.txt, so not a prepared world (leave --data out to render one "
+                         f"into {a.out / 'world'}, or name a folder that does not exist yet)")
     from integrations.world import render_world
 
     print(f"rendering the world into {a.data} (3 sequences x {a.frames} frames, {a.size[0]}x{a.size[1]})")
@@ -203,7 +207,7 @@ def config_diff(a: argparse.Namespace, config: Path, seed: int) -> dict:
     """The shared settings in which a run's config.json differs from this study's ({} if it has none)."""
     if not config.is_file():
         return {}
-    c = json.loads(config.read_text())
+    c = read_json(config)
     want = {"steps": a.steps, "batch_size": a.batch_size, "size": list(a.size),
             "train_sequences": list(a.train_sequences), "max_frames": a.max_frames, "seed": seed}
     return {k: c.get(k) for k, v in want.items() if c.get(k) != v}
@@ -218,6 +222,18 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
             if diff:
                 errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
     return errors
+
+
+def check_test_sequences(a: argparse.Namespace) -> None:
+    """Before any training: every test sequence has ground-truth poses and fits the smallest --vo-lengths."""
+    for name in read_split(a.data, "test", required=True):
+        seq = read_sequence(a.data / name)
+        if seq.poses is None:
+            raise ValueError(f"{a.data / name}: no poses.txt, so its odometry cannot be scored")
+        path = float(np.linalg.norm(np.diff(seq.poses[:, :3, 3], axis=0), axis=1).sum())
+        if path <= min(a.vo_lengths):
+            raise ValueError(f"--vo-lengths {','.join(f'{v:g}' for v in a.vo_lengths)}: the test sequence {name} is "
+                             f"{path:.1f} m long, no segment of {min(a.vo_lengths):g} m fits; pass shorter lengths")
 
 
 def trajectory_file(a: argparse.Namespace, key: str, seed: int, seq: str) -> Path:
@@ -333,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
     a.out = a.out.resolve()
+    a.data_given = a.data is not None
     a.data = (a.data or a.out / "world").resolve()
     a.table = a.table or a.out / "table.md"
     unknown = [m for m in a.methods if m not in METHODS]
@@ -342,10 +359,21 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--jobs, --steps and --batch-size must be >= 1 and --seeds non-empty")
     if a.scdepth_root is not None and not a.scdepth_root.is_dir():
         p.error(f"--scdepth-root {a.scdepth_root}: no such folder")
+    if a.frames < 3:
+        p.error(f"--frames must be >= 3 (a training triplet), got {a.frames}")
     if len(a.seeds) < 3:
         print(f"warning: {len(a.seeds)} seed(s): the table needs >= 3 for a spread", file=sys.stderr)
+    try:
+        return _study(a)
+    except (FileNotFoundError, NotADirectoryError, FileExistsError, ValueError) as e:  # a file of the world or a run
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+def _study(a: argparse.Namespace) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     ensure_world(a)
+    check_test_sequences(a)
     if a.scdepth_root is not None:
         errors = check_scdepth_root(a)
         if errors:

@@ -66,11 +66,15 @@ def write_outputs(out: str | Path, trajectories: dict[str, tuple[np.ndarray | No
         extra: more entries for metrics.json (the method, its settings, counts).
     """
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; name a folder for the eval's files")
     out.mkdir(parents=True, exist_ok=True)
     by_align: dict[str, dict] = {a: {} for a in aligns}
     for name, (gt, poses) in trajectories.items():
         write_kitti_poses(out / f"{name}.txt", poses)
         if gt is None:
+            print(f"warning: {name}: no poses.txt, so no odometry metrics (its trajectory is in {name}.txt)",
+                  file=sys.stderr)
             continue
         for align, m in sequence_metrics(out, name, gt, poses, lengths, aligns).items():
             by_align[align][name] = m

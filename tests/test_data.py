@@ -138,3 +138,18 @@ def test_reader_errors_name_the_culprit(kitti: Path, tmp_path: Path) -> None:
     (tmp_path / "train.txt").write_text("scene\nmissing_scene\n")
     with pytest.raises(ValueError, match="train.txt lists .missing_scene."):
         data.TripletDataset(tmp_path, size=(32, 32))
+
+
+def test_a_pose_that_is_not_a_rotation_is_named_by_its_line(tiny_world, tmp_path):
+    import shutil
+
+    from integrations.world.layout import read_sequence
+
+    seq = Path(shutil.copytree(tiny_world / "seq_00", tmp_path / "seq"))
+    lines = (seq / "poses.txt").read_text().splitlines()
+    values = [float(v) for v in lines[2].split()]
+    values[0] *= 2.0  # R's first entry doubled: no longer a rotation (was accepted: t_rel 5457 %)
+    lines[2] = " ".join(f"{v:.9g}" for v in values)
+    (seq / "poses.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"poses\.txt is malformed: line 3's 3x3 block is not a rotation"):
+        read_sequence(seq)

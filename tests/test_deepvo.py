@@ -336,3 +336,30 @@ def test_every_option_shows_its_default_in_help(command, capsys):
     assert len(blocks) > 5
     missing = [b.split()[0] for b in blocks if not b.startswith("h") and "default" not in " ".join(b.split())]
     assert not missing, missing
+
+
+def test_damaged_runs_wrong_widths_and_devices_are_one_line(tiny_world, tmp_path, capsys):
+    run = tmp_path / "r"
+    train(opts(tiny_world, run, steps=1))
+    good = tmp_path / "good.pt"
+    good.write_bytes((run / "last.pt").read_bytes())
+    ckpt = torch.load(run / "last.pt", weights_only=False)
+    del ckpt["since_best"]
+    torch.save(ckpt, run / "last.pt")
+    with pytest.raises(ValueError, match="missing since_best"):  # was KeyError: 'since_best'
+        train(opts(tiny_world, run, steps=2, resume=True))
+    ckpt["since_best"] = 0
+    ckpt["clip_rng"] = torch.zeros(3, dtype=torch.uint8)
+    torch.save(ckpt, run / "last.pt")
+    with pytest.raises(ValueError, match="last.pt: its RNG states or step counters cannot be restored"):
+        train(opts(tiny_world, run, steps=2, resume=True))
+    with pytest.raises(ValueError, match="no entry matches"):  # another width: only counters and the head fit
+        DeepVOTrainer(opts(tiny_world, tmp_path / "w", width=0.25, pretrained=str(good)))
+    base = ["eval", "--data", str(tiny_world), "--checkpoint", str(good)]
+    (tmp_path / "afile").write_text("")
+    assert cli(base + ["--out", str(tmp_path / "afile")]) == 1  # was a FileExistsError traceback
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "afile is a file" in err
+    if not torch.cuda.is_available():
+        assert cli(base + ["--out", str(tmp_path / "e"), "--device", "cuda"]) == 1  # was an AssertionError
+        assert "no CUDA device" in capsys.readouterr().err

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,3 +90,35 @@ def test_bad_input_gets_a_clear_error(tiny_world, tmp_path, capsys):
         step(np.zeros((4, 4, 2), np.uint8), np.zeros((4, 4, 2), np.uint8), np.eye(3), VOSettings())
     with pytest.raises(ValueError, match="at least 2 frames"):
         run_sequence([np.zeros((32, 32, 3), np.uint8)], np.eye(3))
+
+
+def test_odd_frames_flags_and_folders_are_one_line(tiny_world, tmp_path, capsys):
+    import shutil
+
+    import cv2
+
+    data = Path(shutil.copytree(tiny_world, tmp_path / "world"))
+    (seq,) = (data / "test.txt").read_text().split()
+    target = data / seq / "000004.jpg"
+    image = cv2.imread(str(target))
+    cv2.imwrite(str(target), cv2.resize(image, (image.shape[1] * 2, image.shape[0])))
+    assert cli(["eval", "--data", str(data), "--out", str(tmp_path / "e"), "--vo-lengths", "2"]) == 1  # was cv2.error
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "000004.jpg is" in err and "first frame" in err
+    (tmp_path / "afile").write_text("")
+    assert cli(["eval", "--data", str(tiny_world), "--out", str(tmp_path / "afile")]) == 1  # was FileExistsError
+    assert "afile is a file" in capsys.readouterr().err
+    for flag in ("--min-parallax", "--ransac-threshold"):
+        with pytest.raises(SystemExit) as e:
+            cli(["eval", "--data", str(tiny_world), "--out", str(tmp_path / "e"), flag, "inf"])  # were accepted
+        assert e.value.code == 2 and "must be a finite number" in capsys.readouterr().err
+
+
+def test_a_test_sequence_without_poses_warns_that_it_has_no_odometry(tiny_world, tmp_path, capsys):
+    import shutil
+
+    data = Path(shutil.copytree(tiny_world, tmp_path / "world"))
+    (seq,) = (data / "test.txt").read_text().split()
+    (data / seq / "poses.txt").unlink()
+    assert cli(["eval", "--data", str(data), "--out", str(tmp_path / "e"), "--vo-lengths", "2"]) == 0
+    assert f"{seq}: no poses.txt, so no odometry metrics" in capsys.readouterr().err

@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import load_example
 
 from integrations.sc_depth.metrics import write_kitti_poses
@@ -77,3 +78,24 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
     shutil.rmtree(root / "all-s1")
     assert ex.main(argv) == 1
     assert "all-s1/eval/metrics.json does not exist" in capsys.readouterr().err
+
+
+def test_bad_worlds_and_lengths_are_one_line_before_any_training(tiny_world, tmp_path, capsys):
+    ex = load_example("vo_baselines")
+    world = Path(shutil.copytree(tiny_world, tmp_path / "world"))
+    argv = ["--data", str(world), "--out", str(tmp_path / "out"), "--seeds", "0", "--steps", "1", "--size", "32x96"]
+    assert ex.main(argv + ["--vo-lengths", "1000"]) == 1  # was a traceback from score(), after all the training
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "no segment of 1000 m fits" in err and not (tmp_path / "out" / "runs").exists()
+    other = tmp_path / "notaworld"
+    other.mkdir()
+    (other / "x.txt").write_text("x")
+    assert ex.main(["--data", str(other), "--out", str(tmp_path / "o2")]) == 1  # was a message about --out
+    assert f"--data {other}: no test.txt" in capsys.readouterr().err
+    (seq,) = (world / "test.txt").read_text().split()
+    (world / seq / "poses.txt").unlink()
+    assert ex.main(argv) == 1
+    assert "no poses.txt, so its odometry cannot be scored" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        ex.main(["--out", str(tmp_path / "o3"), "--frames", "2"])
+    assert e.value.code == 2 and "--frames must be >= 3" in capsys.readouterr().err

@@ -13,13 +13,14 @@ none, scale (SC-Depth's protocol) and 7dof. The files are those of every VO eval
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..odometry import align_list_arg, print_summary, write_outputs
+from ..sc_depth.cli import user_errors_as_one_line
+from ..sc_depth.distributed import device_for
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
 from ..sc_depth.runfiles import read_checkpoint
 from ..world.layout import read_sequence, read_split
@@ -61,7 +62,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("none", "scale", "7dof"),
              device: str = "cpu", chunk: int = 32) -> dict:
     """Evaluate and write EVAL/; returns the metrics dict."""
-    dev = torch.device(device)
+    dev = device_for(device, 0)
     path = find_checkpoint(checkpoint)
     net, opts = load_network(path, dev)
     size = tuple(opts["size"])
@@ -89,10 +90,5 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     a = build_parser().parse_args(argv)
-    try:
-        result = evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.align, a.device, a.chunk)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    print_summary(result, a.out)
-    return 0
+    return user_errors_as_one_line(lambda: print_summary(
+        evaluate(a.data, a.checkpoint, a.out, a.sequences, a.vo_lengths, a.align, a.device, a.chunk), a.out))

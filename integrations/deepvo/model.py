@@ -140,7 +140,8 @@ def load_weights(net: DeepVO, path: str) -> list[str]:
     the training set's. Returns the names loaded. Nothing is ever downloaded.
 
     Raises:
-        ValueError: naming the file when it is not a state_dict or matches no parameter of ``net``.
+        ValueError: naming the file when it is not a state_dict or matches no weight of ``net`` (the
+            BatchNorm counters and the output head, which match at any width, do not count).
     """
     from ..sc_depth.runfiles import read_checkpoint
 
@@ -150,7 +151,9 @@ def load_weights(net: DeepVO, path: str) -> list[str]:
     own = net.state_dict()
     picked = {k: v for k, v in state.items()
               if k in own and k != "mean_rgb" and isinstance(v, Tensor) and v.shape == own[k].shape}
-    if not picked:
+    # counters and the output bias match any width; alone they are not weights worth loading (the head's
+    # bias would also replace the mean-pose initialisation with another run's)
+    if not [k for k in picked if not k.endswith("num_batches_tracked") and not k.startswith("head.")]:
         raise ValueError(f"--pretrained {path}: no entry matches a DeepVO parameter by name and shape "
                          f"(expected names like cnn.0.0.weight {tuple(own['cnn.0.0.weight'].shape)})")
     net.load_state_dict(picked, strict=False)

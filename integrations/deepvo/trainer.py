@@ -23,7 +23,18 @@ import torch
 from torch import Tensor
 
 from ..loop import TrainLoop
-from ..sc_depth.runfiles import atomic_write, jsonish, read_checkpoint, rng_states, set_rng_states
+from ..sc_depth.distributed import device_for
+from ..sc_depth.runfiles import (
+    atomic_write,
+    check_optimizer_state,
+    checkpoint_options,
+    first_line,
+    jsonish,
+    read_checkpoint,
+    rng_states,
+    set_rng_states,
+)
+from ..sc_depth.runfiles import load_weights as sc_load_weights
 from .data import Clips, PhotometricAug, training_clips, validation_clips
 from .model import DeepVO, load_weights
 from .options import DeepVOOptions, resumable_options
@@ -32,7 +43,7 @@ __all__ = ["deepvo_loss", "DeepVOTrainer", "train", "prepare_run", "LOG_FIELDS",
 
 LOG_FIELDS = ["step", "loss", "t_mse", "r_mse", "length", "lr"]
 VAL_FIELDS = ["step", "loss", "t_mse", "r_mse", "best"]
-CKPT_KEYS = ("model", "optimizer", "step", "options", "aug_rng", "clip_rng")
+CKPT_KEYS = ("model", "optimizer", "step", "options", "aug_rng", "clip_rng", "best_val", "since_best", "stopped")
 
 
 def deepvo_loss(pred: Tensor, target: Tensor, kappa: float = 100.0) -> tuple[Tensor, Tensor, Tensor]:
@@ -90,7 +101,7 @@ class DeepVOTrainer(TrainLoop):
 
     def __init__(self, opts: DeepVOOptions, clips: Clips | None = None, val: Clips | None = None) -> None:
         self.opts, self.out = opts, Path(opts.out)
-        self.device = torch.device(opts.device)
+        self.device = device_for(opts.device, 0)
         self.clips = clips if clips is not None else training_clips(opts.data, opts.size, opts.train_sequences,
                                                                     opts.max_frames)
         self.val = val if clips is not None else (validation_clips(opts.data, opts.size, opts.val_frames)
@@ -99,7 +110,9 @@ class DeepVOTrainer(TrainLoop):
         self.net = DeepVO(opts.size, opts.width, opts.hidden_size, opts.dropout, self.clips.mean_rgb(),
                          self.clips.mean_pose()).to(self.device)
         if opts.pretrained:
-            load_weights(self.net, opts.pretrained)
+            loaded = load_weights(self.net, opts.pretrained)
+            print(f"--pretrained {opts.pretrained}: {len(loaded)} of {len(self.net.state_dict())} entries loaded",
+                  file=sys.stderr)
         self.optimizer = make_optimizer(opts, self.net.parameters())
         self.aug = PhotometricAug() if opts.aug == "photometric" else None
         self.aug_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + 1) % 2**64)
@@ -158,16 +171,25 @@ class DeepVOTrainer(TrainLoop):
             raise ValueError(f"--resume: {path} is not a DeepVO last.pt (missing {', '.join(missing)})")
         defaults = asdict(DeepVOOptions())
         mine = asdict(self.opts)
+        options = checkpoint_options(ckpt, path)
         changed = sorted(k for k, v in mine.items()
-                         if k not in self.RESUMABLE and jsonish(ckpt["options"].get(k, defaults.get(k))) != jsonish(v))
+                         if k not in self.RESUMABLE and jsonish(options.get(k, defaults.get(k))) != jsonish(v))
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
-        self.net.load_state_dict(ckpt["model"])
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        set_rng_states(self.aug_generator, ckpt)
-        self.clip_generator.set_state(ckpt["clip_rng"])
-        self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
-        self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
+        sc_load_weights(self.net, ckpt["model"], path, "model")
+        try:
+            check_optimizer_state(ckpt["optimizer"], self.optimizer)
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+        except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
+            raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
+        try:  # plain objects: a damaged one must name the file, not raise from inside torch
+            set_rng_states(self.aug_generator, ckpt)
+            self.clip_generator.set_state(ckpt["clip_rng"])
+            self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
+            self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
+        except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
+            raise ValueError(f"{path}: its RNG states or step counters cannot be restored ({first_line(e)}): "
+                             "the file is damaged or not a DeepVO last.pt") from None
 
     # ------------------------------------------------------------------ the loop (integrations/loop.py)
 

@@ -11,7 +11,6 @@ here (:mod:`integrations.odometry`), plus, per sequence, how many pairs were deg
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -20,6 +19,7 @@ import cv2
 
 from ..args import size_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
+from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
 from ..world.layout import load_image, read_sequence, read_split, scale_intrinsics
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
@@ -28,8 +28,14 @@ __all__ = ["evaluate", "main"]
 
 
 def _frames(seq, size):
+    first = None
     for path in seq.frames:
         image = load_image(path)
+        first = first or (path, image.shape[:2])
+        if image.shape[:2] != first[1]:  # cam.txt's K is the sequence's, at its frames' one size
+            raise ValueError(f"image {path} is {image.shape[0]}x{image.shape[1]}, but the sequence's first frame "
+                             f"{first[0].name} is {first[1][0]}x{first[1][1]} (a sequence's frames share one size and "
+                             "one cam.txt)")
         if size is not None and image.shape[:2] != tuple(size):
             shrink = size[0] < image.shape[0]
             image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
@@ -82,12 +88,11 @@ def main(argv: list[str]) -> int:
                               min_parallax=a.min_parallax)
     except ValueError as e:
         p.error(str(e))
-    try:
+
+    def work() -> None:
         result = evaluate(a.data, a.out, a.sequences, a.vo_lengths, a.align, settings, a.size)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    for name, counts in result["pairs"].items():
-        print(f"{name}: pairs {counts}, {result['seconds'][name]} s")
-    print_summary(result, a.out)
-    return 0
+        for name, counts in result["pairs"].items():
+            print(f"{name}: pairs {counts}, {result['seconds'][name]} s")
+        print_summary(result, a.out)
+
+    return user_errors_as_one_line(work)

@@ -21,6 +21,7 @@ than ``min_parallax`` pixels the camera is taken to stand still: the identity. E
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -59,6 +60,9 @@ class VOSettings:
             if getattr(self, name) < (5 if name != "max_features" else 8):
                 raise ValueError(f"{name} must be >= {5 if name != 'max_features' else 8} (the five-point method), "
                                  f"got {getattr(self, name)}")
+        for name in ("fb_threshold", "ransac_threshold", "ransac_prob", "min_parallax"):
+            if not math.isfinite(getattr(self, name)):  # NaN passes the comparisons below, inf some of them
+                raise ValueError(f"{name} must be a finite number, got {getattr(self, name)}")
         for name in ("fb_threshold", "ransac_threshold"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

@@ -132,6 +132,13 @@ def _read_poses(path: Path, n: int) -> np.ndarray:
         raise ValueError(f"{path} must have one line of 12 numbers per frame ({n} frames), got shape {rows.shape}")
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :4] = rows.reshape(n, 3, 4)
+    R = poses[:, :3, :3]
+    off = np.abs(R.transpose(0, 2, 1) @ R - np.eye(3)).max(axis=(1, 2))  # 0 for a rotation (files: ~1e-9)
+    bad = np.flatnonzero((off > 1e-3) | (np.linalg.det(R) < 0))
+    if bad.size:
+        raise ValueError(f"{path} is malformed: line {bad[0] + 1}'s 3x3 block is not a rotation "
+                         f"(|R^T R - I| = {off[bad[0]]:.3g}, det {np.linalg.det(R[bad[0]]):.3g}); each line is "
+                         "a camera-to-world [R | t]")
     return poses
 
 

@@ -440,7 +440,7 @@ def _torchrun(world: Path, run: Path, steps: int, *extra: str) -> None:
            "--checkpoint-every", "2", "--val-every", "0", "--min-valid", "100", "--max-frames", "8",
            "--no-progress", *extra]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == 0, proc.stderr[:2000] + "\n...\n" + proc.stderr[-2000:]
 
 
 def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):

@@ -61,7 +61,9 @@ def main(argv: list[str]) -> int:
     from .trainer import train
 
     opts = parse_train(argv)
+    status = 1
     try:
-        return user_errors_as_one_line(lambda: train(opts))
+        status = user_errors_as_one_line(lambda: train(opts))
+        return status
     finally:
-        DataParallel.close()
+        DataParallel.close(finished=status == 0)

@@ -98,10 +98,18 @@ class DataParallel:
             raise RuntimeError("data-parallel replicas diverged: the ranks hold different weights after training")
 
     @staticmethod
-    def close() -> None:
-        """Leave the process group, if there is one."""
+    def close(finished: bool = False) -> None:
+        """Leave the process group, if there is one. After a run that ``finished`` on every rank, a
+        barrier first, so that no rank tears its gloo connections down while another is still
+        finishing the last collective (a rank then aborted now and then at the very end of a finished
+        run, with "terminate called without an active exception"). Not after an error: the other
+        ranks may be inside another collective, which a barrier would not match."""
         if dist.is_initialized():
-            dist.destroy_process_group()
+            try:
+                if finished:
+                    dist.barrier()
+            finally:
+                dist.destroy_process_group()
 
 
 class SkipNonFinite:

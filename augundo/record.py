@@ -181,9 +181,6 @@ class Record:
         if not _trusted:  # a pipeline's matrix is composed from checked params: finite, affine, invertible
             _check_matrix(m)
         size = (int(self.size[0]), int(self.size[1]))
-        for i, op in enumerate(self.ops):
-            if not isinstance(op, OpRecord):
-                raise TypeError(f"record op {i} must be an OpRecord, got {type(op).__name__}")
         options = {**DEFAULT_OPTIONS, **dict(self.options)}
         _check_options(options)
         object.__setattr__(self, "_matrix", m)
@@ -393,6 +390,8 @@ class Record:
     def _check_ops(self) -> None:
         b = self.batch_size
         for i, op in enumerate(self.ops):
+            if not isinstance(op, OpRecord):
+                raise TypeError(f"record op {i} must be an OpRecord, got {type(op).__name__}")
             cls = TRANSFORMS.get(op.name)
             if cls is None:
                 raise ValueError(f"record op {i} ({op.name!r}) is not an augundo transform; known: {sorted(TRANSFORMS)}")

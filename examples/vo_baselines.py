@@ -42,8 +42,9 @@ sys.path.insert(0, str(ROOT))
 
 from integrations.args import csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
-from integrations.sc_depth.ablate import read_json  # noqa: E402
+from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
+from integrations.sc_depth.runfiles import read_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import read_sequence, read_split  # noqa: E402
 
@@ -230,10 +231,10 @@ def check_test_sequences(a: argparse.Namespace) -> None:
         seq = read_sequence(a.data / name)
         if seq.poses is None:
             raise ValueError(f"{a.data / name}: no poses.txt, so its odometry cannot be scored")
-        path = float(np.linalg.norm(np.diff(seq.poses[:, :3, 3], axis=0), axis=1).sum())
-        if path <= min(a.vo_lengths):
-            raise ValueError(f"--vo-lengths {','.join(f'{v:g}' for v in a.vo_lengths)}: the test sequence {name} is "
-                             f"{path:.1f} m long, no segment of {min(a.vo_lengths):g} m fits; pass shorter lengths")
+        try:  # the ground truth against itself: the segments score() will need, by the same rule
+            odometry_metrics(seq.poses, seq.poses, lengths=a.vo_lengths, step=10, align="none")
+        except ValueError as e:
+            raise ValueError(f"--vo-lengths on the test sequence {name}: {e}") from None
 
 
 def trajectory_file(a: argparse.Namespace, key: str, seed: int, seq: str) -> Path:
@@ -365,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: {len(a.seeds)} seed(s): the table needs >= 3 for a spread", file=sys.stderr)
     try:
         return _study(a)
-    except (FileNotFoundError, NotADirectoryError, FileExistsError, ValueError) as e:  # a file of the world or a run
+    except USER_ERRORS as e:  # a damaged file of the world or of a run, named
         print(f"error: {e}", file=sys.stderr)
         return 1
 

@@ -20,7 +20,14 @@ from pathlib import Path
 
 from .sc_depth.runfiles import CsvLog
 
-__all__ = ["TrainLoop"]
+__all__ = ["TrainLoop", "generator_seed"]
+
+
+def generator_seed(seed: int, stream: int) -> int:
+    """The seed of one of a run's generators (an augmentation stream per rank, DeepVO's clips):
+    ``seed * 1_000_003 + stream`` modulo 2^64, the range ``torch.Generator.manual_seed`` takes (the
+    modulo changes nothing for a ``--seed`` below 1.8e13)."""
+    return (seed * 1_000_003 + stream) % 2**64
 
 
 class TrainLoop:

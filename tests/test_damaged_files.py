@@ -485,10 +485,10 @@ def test_a_frame_of_another_size_is_named(data, run, tmp_path, capsys):
     image = cv2.imread(str(target))
     cv2.imwrite(str(target), cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2)))
     assert cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN, "--steps", "3"]) == 1
-    assert "but the frames beside it are" in one_line_naming(capsys, "000003.jpg")  # was trained on, K rescaled
+    assert "but the sequence's first frame 000000.jpg is" in one_line_naming(capsys, "000003.jpg")  # was trained on
     target = data / "seq_02" / "000004.jpg"  # the test sequence, evaluated frame by frame
     image = cv2.imread(str(target))
     cv2.imwrite(str(target), cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2)))
     assert cli(["eval", "--data", str(data), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
                 "--vo-lengths", "2,4"]) == 1
-    assert "but the sequence's first frame is" in one_line_naming(capsys, "000004.jpg")
+    assert "but the sequence's first frame 000000.jpg is" in one_line_naming(capsys, "000004.jpg")

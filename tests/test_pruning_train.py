@@ -251,7 +251,7 @@ def test_resume_names_a_damaged_pruning_state(runs, tmp_path, capsys, edit, need
 
 def test_export_shrink_names_a_wrong_shaped_mask(runs, tmp_path):
     run = _edited_checkpoint(runs["filter"], tmp_path / "run", _wrong_shaped_mask)
-    with pytest.raises(ValueError, match=r"last\.pt: its pruning mask '.*' is \(3, "):
+    with pytest.raises(ValueError, match=r"last\.pt: its pruning state: the masks of \S+ is \(3, .*: the file is damaged"):
         ex.export(run, tmp_path / "small.pt", shrink_filters=True)
 
 

@@ -549,7 +549,7 @@ def test_a_run_killed_after_its_first_validation_can_resume(world, tmp_path, mon
     (["--lr", "inf"], "--lr must be a finite number, got inf"),
     (["--seed", "99999999999999999999"], "--seed must be <= 9223372036854775807"),  # was an Overflow from torch
     (["--seed", "-1"], "--seed must be >= 0"),
-    (["--aug", "none", "--preset", "nonexist"], "nonexist"),  # was accepted, and written to config.json
+    (["--aug", "none", "--preset", "nonexist"], "--preset/--disable/--degree: unknown preset 'nonexist'"),  # was accepted, into config.json
 ])
 def test_out_of_range_flags_exit_with_a_message(tiny_world, tmp_path, capsys, argv, needle):
     from integrations.sc_depth.options import parse_train

@@ -86,7 +86,8 @@ def test_bad_worlds_and_lengths_are_one_line_before_any_training(tiny_world, tmp
     argv = ["--data", str(world), "--out", str(tmp_path / "out"), "--seeds", "0", "--steps", "1", "--size", "32x96"]
     assert ex.main(argv + ["--vo-lengths", "1000"]) == 1  # was a traceback from score(), after all the training
     err = capsys.readouterr().err
-    assert "Traceback" not in err and "no segment of 1000 m fits" in err and not (tmp_path / "out" / "runs").exists()
+    assert "Traceback" not in err and not (tmp_path / "out" / "runs").exists()
+    assert "--vo-lengths on the test sequence" in err and "no segment fits" in err and "is 1000 m" in err, err
     other = tmp_path / "notaworld"
     other.mkdir()
     (other / "x.txt").write_text("x")

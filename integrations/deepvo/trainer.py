@@ -22,14 +22,14 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from ..loop import TrainLoop
+from ..loop import TrainLoop, generator_seed
 from ..sc_depth.distributed import device_for
 from ..sc_depth.runfiles import (
     atomic_write,
-    check_optimizer_state,
     checkpoint_options,
     first_line,
     jsonish,
+    load_optimizer_state,
     read_checkpoint,
     rng_states,
     set_rng_states,
@@ -115,8 +115,8 @@ class DeepVOTrainer(TrainLoop):
                   file=sys.stderr)
         self.optimizer = make_optimizer(opts, self.net.parameters())
         self.aug = PhotometricAug() if opts.aug == "photometric" else None
-        self.aug_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + 1) % 2**64)
-        self.clip_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + 2) % 2**64)
+        self.aug_generator = torch.Generator().manual_seed(generator_seed(opts.seed, 1))
+        self.clip_generator = torch.Generator().manual_seed(generator_seed(opts.seed, 2))
         self.step, self.best, self.since_best, self.stopped = 0, math.inf, 0, False
 
     # ------------------------------------------------------------------ one step (Eq. 5)
@@ -177,11 +177,7 @@ class DeepVOTrainer(TrainLoop):
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
         sc_load_weights(self.net, ckpt["model"], path, "model")
-        try:
-            check_optimizer_state(ckpt["optimizer"], self.optimizer)
-            self.optimizer.load_state_dict(ckpt["optimizer"])
-        except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
-            raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
+        load_optimizer_state(self.optimizer, ckpt["optimizer"], path)
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             set_rng_states(self.aug_generator, ckpt)
             self.clip_generator.set_state(ckpt["clip_rng"])

@@ -21,21 +21,16 @@ from ..args import size_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
-from ..world.layout import load_image, read_sequence, read_split, scale_intrinsics
+from ..world.layout import check_frame_size, load_image, read_sequence, read_split, scale_intrinsics, stored_frame_size
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
 
 __all__ = ["evaluate", "main"]
 
 
 def _frames(seq, size):
-    first = None
     for path in seq.frames:
         image = load_image(path)
-        first = first or (path, image.shape[:2])
-        if image.shape[:2] != first[1]:  # cam.txt's K is the sequence's, at its frames' one size
-            raise ValueError(f"image {path} is {image.shape[0]}x{image.shape[1]}, but the sequence's first frame "
-                             f"{first[0].name} is {first[1][0]}x{first[1][1]} (a sequence's frames share one size and "
-                             "one cam.txt)")
+        check_frame_size(seq, path, image)
         if size is not None and image.shape[:2] != tuple(size):
             shrink = size[0] < image.shape[0]
             image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
@@ -50,8 +45,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
     trajectories, pairs, seconds = {}, {}, {}
     for name in names:
         seq = read_sequence(Path(data) / name)
-        shape = load_image(seq.frames[0]).shape[:2]
-        K = seq.K if size is None else scale_intrinsics(seq.K, shape, size)
+        K = seq.K if size is None else scale_intrinsics(seq.K, stored_frame_size(seq), size)
         start = time.perf_counter()
         poses, results = run_sequence(_frames(seq, size), K, settings)
         seconds[name] = round(time.perf_counter() - start, 3)

@@ -42,7 +42,8 @@ import numpy as np
 
 from ..args import length_list_text
 from ..loop import clear_unresumable
-from .runfiles import last_step
+from .cli import USER_ERRORS
+from .runfiles import last_step, read_json
 from .stats import trapped, trapped_count
 
 __all__ = ["Variant", "plan", "collect", "main", "DEPTH_KEYS", "ODOMETRY_KEYS"]
@@ -158,17 +159,6 @@ def train_argv(job: Job, data: str, preset: str, train_opts: list[str]) -> list[
 
 def eval_argv(job: Job, data: str, eval_opts: list[str]) -> list[str]:
     return ["--data", data, "--checkpoint", str(job.folder), "--out", str(job.folder / "eval"), *eval_opts]
-
-
-def read_json(path: Path) -> dict:
-    """A JSON object from a run folder; ValueError naming the file when it is damaged (a run cut short)."""
-    try:
-        data = json.loads(path.read_bytes().decode())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: damaged, not JSON ({e}); delete it to rerun that step") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: holds a JSON {type(data).__name__}, not an object; delete it to rerun that step")
-    return data
 
 
 def is_done(folder: Path) -> bool:
@@ -493,7 +483,7 @@ def main(argv: list[str]) -> int:
     if args.collect:
         try:
             collect(args.collect)
-        except (FileNotFoundError, ValueError) as e:
+        except USER_ERRORS as e:
             print(f"error: {e}", file=sys.stderr)
             return 1
         print(f"wrote {Path(args.collect) / 'results.csv'}, table.md, ablation.png")
@@ -523,7 +513,7 @@ def main(argv: list[str]) -> int:
         return 0
     try:
         return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset))
-    except (FileNotFoundError, ValueError) as e:  # a damaged file of an earlier run, named
+    except USER_ERRORS as e:  # a damaged file of an earlier run, named
         print(f"error: {e}", file=sys.stderr)
         return 1
 
@@ -537,10 +527,7 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     config = job.folder / "config.json"
     if not config.is_file():
         return {}
-    try:
-        have = read_config(config)
-    except (FileNotFoundError, ValueError) as e:  # a finished run's damaged config: say so, do not guess
-        raise ValueError(str(e) if str(config) in str(e) else f"{config}: {e}") from None
+    have = read_config(config)  # a finished run's damaged config: a ValueError naming it
     want = train_options(train_argv(job, data, preset, train_opts)).__dict__
     # where the run lives, and the options a --resume may change that do not change what it computes
     ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})

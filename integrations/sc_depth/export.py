@@ -15,7 +15,8 @@ import torch
 
 from .cli import user_errors_as_one_line
 from .model.networks import DispResNet, PoseResNet
-from .pruning.layers import encoder_of
+from .pruning.admm import layer_tensors
+from .pruning.layers import prunable_layers
 from .pruning.shrink import NET_KEYS, kept_channels, shrink
 from .runfiles import atomic_write, checkpoint_layers, checkpoint_options, load_weights, read_checkpoint
 
@@ -71,23 +72,16 @@ def export(checkpoint: str | Path, out: str | Path, shrink_filters: bool = False
 
 
 def _kept(masks: object, nets: dict[str, torch.nn.Module], path: Path) -> dict[str, dict[str, list[int]]]:
-    """The kept filters of each pruned layer; ValueError naming the file when a mask is missing,
-    names no layer of the networks, or has another shape than that layer's weight."""
-    if not isinstance(masks, dict) or not masks:
+    """The kept filters of each pruned layer; ValueError naming the file when the masks are missing,
+    name no pruned layer of the networks, or have another shape than that layer's weight (the
+    checks of a pruning resume, :func:`~.pruning.admm.layer_tensors`)."""
+    weights = {ly.name: ly.conv.weight for ly in prunable_layers({n: nets[k] for n, k in NET_KEYS.items()})}
+    try:
+        masks = layer_tensors(masks, "masks", weights, every=False)
+    except ValueError as e:
+        raise ValueError(f"{path}: its pruning state: {e}: the file is damaged") from None
+    if not masks:
         raise ValueError(f"{path}: its pruning state has no masks: the file is damaged")
-    for name, mask in masks.items():
-        try:
-            net_name, key = name.split(".", 1)
-            stage_block, slot = key.rsplit(".", 1)
-            stage, i = stage_block.split(".")
-            weight = getattr(getattr(encoder_of(nets[NET_KEYS[net_name]]), stage)[int(i)], slot).weight
-        except (AttributeError, KeyError, IndexError, ValueError, TypeError):
-            raise ValueError(f"{path}: its pruning mask {name!r} names no layer of the networks: the file is "
-                             "damaged") from None
-        if not isinstance(mask, torch.Tensor) or mask.shape != weight.shape:
-            shape = tuple(mask.shape) if isinstance(mask, torch.Tensor) else type(mask).__name__
-            raise ValueError(f"{path}: its pruning mask {name!r} is {shape}, the layer's weight "
-                             f"{tuple(weight.shape)}: the file is damaged")
     return kept_channels(masks)
 
 

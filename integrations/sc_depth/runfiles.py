@@ -22,7 +22,7 @@ from typing import IO, Any
 import torch
 
 __all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "checkpoint_layers", "check_optimizer_state",
-           "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
+           "load_optimizer_state", "read_json", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
            "Checkpoints", "jsonish", "load_init_weights", "first_line", "load_weights"]
 
 
@@ -263,11 +263,7 @@ class Checkpoints:
                              f"{self.dp.world_size}")
         for k, net in self.nets.items():
             load_weights(net, ckpt[k], path, k)
-        try:
-            check_optimizer_state(ckpt["optimizer"], self.optimizer)
-            self.optimizer.load_state_dict(ckpt["optimizer"])
-        except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
-            raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
+        load_optimizer_state(self.optimizer, ckpt["optimizer"], path)
         for k, extra in {**self.extras, **{k: e for k, e in self.optional.items() if k in ckpt}}.items():
             try:
                 extra.load_state_dict(ckpt[k])
@@ -311,6 +307,28 @@ def check_optimizer_state(saved: object, optimizer: torch.optim.Optimizer) -> No
             if isinstance(v, torch.Tensor) and v.dim() > 0 and (v.shape != p.shape or not v.is_floating_point()):
                 raise ValueError(f"parameter {i}'s {name!r} is {v.dtype} {tuple(v.shape)}, the parameter "
                                  f"{p.dtype} {tuple(p.shape)}")
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, saved: object, path: Path | str) -> None:
+    """``optimizer.load_state_dict(saved)`` after :func:`check_optimizer_state`; ValueError naming the
+    file when the state does not fit (the trainers' ``--resume``)."""
+    try:
+        check_optimizer_state(saved, optimizer)
+        optimizer.load_state_dict(saved)
+    except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
+        raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
+
+
+def read_json(path: Path) -> dict:
+    """A JSON object from a run folder (``result.json``, ``eval/metrics.json``, ...); ValueError naming
+    the file when it is damaged (a run cut short while writing it)."""
+    try:
+        data = json.loads(Path(path).read_bytes().decode())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: damaged, not JSON ({e}); delete it to rerun that step") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: holds a JSON {type(data).__name__}, not an object; delete it to rerun that step")
+    return data
 
 
 def load_init_weights(path: str | Path, nets: dict[str, torch.nn.Module], num_layers: int) -> None:

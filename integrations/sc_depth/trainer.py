@@ -18,7 +18,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 
 from .. import memory
-from ..loop import TrainLoop
+from ..loop import TrainLoop, generator_seed
 from .cli import prepare_run
 from .degrees import build_pipeline
 from .distributed import DataParallel, SkipNonFinite, device_for
@@ -60,8 +60,7 @@ class Trainer(TrainLoop):
         self.dp.broadcast(self.nets, with_parameters=True)  # every replica starts from rank 0's weights
         self.weights = LossWeights(opts.photo_weight, opts.smooth_weight, opts.geometry_weight)
         self.pipe = build_pipeline(opts.preset, opts.disable, opts.degree) if opts.aug in ("naive", "augundo") else None
-        # modulo 2^64, the generator's range: the same seed as before for every --seed below 1.8e13
-        self.aug_generator = torch.Generator().manual_seed((opts.seed * 1_000_003 + self.rank) % 2**64)
+        self.aug_generator = torch.Generator().manual_seed(generator_seed(opts.seed, self.rank))
         self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
         self.skips = SkipNonFinite(self.dp, opts.max_bad_steps)  # a non-finite loss skips the step on every rank
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},

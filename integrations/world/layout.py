@@ -18,6 +18,7 @@ nearest neighbour (never mixing depths across an edge; 0 stays "invalid").
 """
 from __future__ import annotations
 
+import functools
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -31,7 +32,8 @@ from torch.utils.data import Dataset
 from .. import args
 
 __all__ = ["IMAGE_SUFFIXES", "check_size", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
-           "scale_intrinsics", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames"]
+           "scale_intrinsics", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames",
+           "stored_frame_size", "check_frame_size"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -333,7 +335,8 @@ class TripletDataset(Dataset):
         i, t = self.samples[index]
         seq = self.sequences[i]
         images = [load_image(seq.frames[k]) for k in (t - 1, t, t + 1)]
-        _same_size([seq.frames[k] for k in (t - 1, t, t + 1)], images)
+        for k, image in zip((t - 1, t, t + 1), images):
+            check_frame_size(seq, seq.frames[k], image)
         item = {
             "image": image_tensor(images[1], self.size),
             "ref_images": torch.stack([image_tensor(images[0], self.size), image_tensor(images[2], self.size)]),
@@ -345,15 +348,24 @@ class TripletDataset(Dataset):
         return item
 
 
-def _same_size(paths: list[Path], images: list[np.ndarray]) -> None:
-    """ValueError naming the frame whose size differs from the others' (cam.txt holds one K for the
-    sequence's stored size, so a frame of another size would be given a wrongly scaled K)."""
-    sizes = [im.shape[:2] for im in images]
-    if len(set(sizes)) > 1:
-        common = max(set(sizes), key=sizes.count)  # of two against one, the one is the odd frame
-        k = next(i for i, sz in enumerate(sizes) if sz != common)
-        raise ValueError(f"image {paths[k]} is {sizes[k][0]}x{sizes[k][1]}, but the frames beside it are "
-                         f"{common[0]}x{common[1]} (a sequence's frames share one size and one cam.txt)")
+@functools.lru_cache(maxsize=256)
+def _image_size(path: Path, mtime_ns: int, nbytes: int) -> tuple[int, int]:
+    return load_image(path).shape[:2]  # decoded once per file version (the key holds its mtime and size)
+
+
+def stored_frame_size(seq: Sequence) -> tuple[int, int]:
+    """(H, W) of a sequence's first frame: the size its ``cam.txt`` describes."""
+    st = seq.frames[0].stat()
+    return _image_size(seq.frames[0], st.st_mtime_ns, st.st_size)
+
+
+def check_frame_size(seq: Sequence, path: Path, image: np.ndarray) -> None:
+    """ValueError naming a frame whose size differs from the sequence's first frame: cam.txt holds one
+    K for the stored size, so a frame of another size would be given a wrongly scaled K."""
+    h, w = stored_frame_size(seq)
+    if image.shape[:2] != (h, w):
+        raise ValueError(f"image {path} is {image.shape[0]}x{image.shape[1]}, but the sequence's first frame "
+                         f"{seq.frames[0].name} is {h}x{w} (a sequence's frames share one size and one cam.txt)")
 
 
 def _common_depth_shape(paths: list[Path]) -> tuple[int, int]:
@@ -391,7 +403,6 @@ class FrameDataset(Dataset):
         self.size = check_size(size)
         self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
         self.native_depth = native_depth
-        self._image_size: tuple[int, int] | None = None  # frame 0's, read on first use
         self._depth_shape = None  # the sequence's depth-map size (batches stack them): that of most maps
         if self.sequence.depth is not None and native_depth:
             self._depth_shape = _common_depth_shape(self.sequence.depth)
@@ -402,12 +413,7 @@ class FrameDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         seq = self.sequence
         image = load_image(seq.frames[index])
-        if self._image_size is None:
-            self._image_size = image.shape[:2] if index == 0 else load_image(seq.frames[0]).shape[:2]
-        if image.shape[:2] != self._image_size:
-            h, w = self._image_size
-            raise ValueError(f"image {seq.frames[index]} is {image.shape[0]}x{image.shape[1]}, but the sequence's "
-                             f"first frame is {h}x{w} (a sequence's frames share one size and one cam.txt)")
+        check_frame_size(seq, seq.frames[index], image)
         item = {
             "image": image_tensor(image, self.size),
             "intrinsics": torch.from_numpy(scale_intrinsics(seq.K, image.shape[:2], self.size)).float(),

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 from .layers import PrunedLayer, prunable_layers
 from .projections import METHODS, pattern_library, project_mask
 
-__all__ = ["Pruner", "PHASES"]
+__all__ = ["Pruner", "PHASES", "layer_tensors"]
 
 PHASES = ("dense", "admm", "finetune")
 
@@ -248,27 +248,29 @@ class Pruner:
             raise ValueError(f"rho and gap ({state['rho']!r}, {state['gap']!r}) are not numbers") from None
         weights = {ly.name: ly.conv.weight for ly in self.layers}
         needed = {"dense": (), "admm": ("Z", "U"), "finetune": ("masks",)}[state["phase"]]
-        loaded = {what: self._layer_tensors(state[what], what, weights, what in needed) for what in ("Z", "U", "masks")}
+        loaded = {what: layer_tensors(state[what], what, weights, what in needed) for what in ("Z", "U", "masks")}
         self.phase, self.rho, self.gap = state["phase"], rho, gap
         self.library = state["library"]
         self.Z, self.U, self.masks = loaded["Z"], loaded["U"], loaded["masks"]
 
-    @staticmethod
-    def _layer_tensors(saved: object, what: str, weights: dict[str, Tensor], every: bool) -> dict[str, Tensor]:
-        """A saved per-layer dict (Z, U or the masks) on the layers' devices; ValueError unless each
-        entry names a pruned layer and has its weight's shape (and, when ``every``, all layers have one)."""
-        if not isinstance(saved, dict):
-            raise ValueError(f"{what} is a {type(saved).__name__}, not a dict of per-layer tensors")
-        out = {}
-        for k, v in saved.items():
-            w = weights.get(k)
-            if w is None:
-                raise ValueError(f"{what} names {k!r}, which is not one of the pruned layers")
-            if not isinstance(v, Tensor) or v.shape != w.shape:
-                shape = tuple(v.shape) if isinstance(v, Tensor) else type(v).__name__
-                raise ValueError(f"the {what} of {k} is {shape}, the layer's weight {tuple(w.shape)}")
-            out[k] = v.to(w.device)
-        if every and set(out) != set(weights):
-            raise ValueError(f"{what} lacks the layers {sorted(set(weights) - set(out))}")
-        return out
+
+
+def layer_tensors(saved: object, what: str, weights: dict[str, Tensor], every: bool) -> dict[str, Tensor]:
+    """A saved per-layer dict (Z, U or the masks: ``{layer name: tensor}``) on the layers' devices;
+    ValueError unless each entry names a pruned layer (``weights``: ``{name: conv weight}``) and has
+    its weight's shape, and, when ``every``, every layer has one. A resume and ``export --shrink``."""
+    if not isinstance(saved, dict):
+        raise ValueError(f"{what} is a {type(saved).__name__}, not a dict of per-layer tensors")
+    out = {}
+    for k, v in saved.items():
+        w = weights.get(k)
+        if w is None:
+            raise ValueError(f"{what} names {k!r}, which is not one of the pruned layers")
+        if not isinstance(v, Tensor) or v.shape != w.shape:
+            shape = tuple(v.shape) if isinstance(v, Tensor) else type(v).__name__
+            raise ValueError(f"the {what} of {k} is {shape}, the layer's weight {tuple(w.shape)}")
+        out[k] = v.to(w.device)
+    if every and set(out) != set(weights):
+        raise ValueError(f"{what} lacks the layers {sorted(set(weights) - set(out))}")
+    return out
 

@@ -264,8 +264,9 @@ def run_device(device: str, args, faults: dict | None = None) -> dict[str, float
     h, w = args.size
     batch = make_inputs(args.batch, h, w, device)
     pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
-    fns = {"floor": bench_floor(batch, pred, args.repeats + 3), "augundo": bench_augundo(batch, pred),
-           "kornia": bench_kornia(batch, pred)}
+    fns = {"floor": bench_floor(batch, pred, args.repeats + 3), "augundo": bench_augundo(batch, pred)}
+    if args.kornia:
+        fns["kornia"] = bench_kornia(batch, pred)
     return timed(fns, args.repeats, device, faults=faults)
 
 
@@ -283,10 +284,14 @@ def main(argv: list[str] | None = None) -> int:
                         "kept (keep_freed_memory: no call pays for another's frees), or both, in that order")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    import kornia
+    try:
+        import kornia
+        args.kornia, version = True, kornia.__version__
+    except ImportError:  # a dev extra; without it the other columns still come
+        args.kornia, version = False, "not installed (its columns are left out)"
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    print(f"torch {torch.__version__}, kornia {kornia.__version__}, {platform.processor() or platform.machine()}, "
+    print(f"torch {torch.__version__}, kornia {version}, {platform.processor() or platform.machine()}, "
           f"{args.threads} threads, B={args.batch}, 3x{args.size[0]}x{args.size[1]}, medians of {args.repeats}")
     print(f"{'device':<7}{'malloc':<9}{'floor ms':>10}{'augundo ms':>12}{'kornia ms':>11}{'kornia/augundo':>16}"
           f"{'augundo/floor':>15}{'page faults per call: augundo / kornia':>41}")
@@ -298,9 +303,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         faults: dict[str, float] = {}
         r = run_device(device, args, faults)
-        print(f"{device:<7}{malloc:<9}{r['floor']:>10.1f}{r['augundo']:>12.1f}{r['kornia']:>11.1f}"
-              f"{r['kornia'] / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}"
-              f"{faults['augundo']:>27.0f} / {faults['kornia']:<11.0f}")
+        kornia_ms = r.get("kornia", float("nan"))
+        print(f"{device:<7}{malloc:<9}{r['floor']:>10.1f}{r['augundo']:>12.1f}{kornia_ms:>11.1f}"
+              f"{kornia_ms / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}"
+              f"{faults['augundo']:>27.0f} / {faults.get('kornia', float('nan')):<11.0f}")
     for device in devices:
         bench_collisions(device, args.repeats)
         bench_tta(device, max(5, args.repeats // 3))

@@ -25,13 +25,14 @@ from pathlib import Path
 
 import torch
 
-from integrations.args import yes_no_arg
-from integrations.sc_depth.model.geometry import sample_validity, warp_with_grid
-from integrations.sc_depth.model.losses import _erode3
-from integrations.sc_depth.model.networks import normalize_image
-from integrations.sc_depth.modes import Snippet, make_views
-from integrations.sc_depth.options import TrainOptions, parse_size
-from integrations.sc_depth.trainer import Trainer
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from integrations.args import yes_no_arg  # noqa: E402
+from integrations.sc_depth.model.geometry import sample_validity, warp_with_grid  # noqa: E402
+from integrations.sc_depth.model.losses import _erode3  # noqa: E402
+from integrations.sc_depth.model.networks import normalize_image  # noqa: E402
+from integrations.sc_depth.modes import Snippet, make_views  # noqa: E402
+from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
+from integrations.sc_depth.trainer import Trainer  # noqa: E402
 
 
 @torch.no_grad()

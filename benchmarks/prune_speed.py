@@ -43,13 +43,14 @@ import time
 import torch
 from torch import nn
 
-from integrations.args import size_arg
-from integrations.sc_depth.model.networks import DispResNet
-from integrations.sc_depth.pruning import Pruner
-from integrations.sc_depth.pruning.shrink import kept_channels, shrink
-
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository root
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from conv_efficiency import forward_macs  # noqa: E402
+
+from integrations.args import size_arg  # noqa: E402
+from integrations.sc_depth.model.networks import DispResNet  # noqa: E402
+from integrations.sc_depth.pruning import Pruner  # noqa: E402
+from integrations.sc_depth.pruning.shrink import kept_channels, shrink  # noqa: E402
 
 GEMM_N = 1024  # the ceiling: multiply-accumulates per second of an N x N float32 torch.mm
 
@@ -103,9 +104,14 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
     """The table: whole depth network and its encoder alone (the pruned part), ms and dense / variant."""
     nets = {k: v.to(device) for k, v in nets.items()}
     x = x.to(device)
-    with torch.inference_mode():  # the shrunk net computes what the masked one does
-        a, b = nets["filter"](x)[0], nets["filter shrunk"](x)[0]
-        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4), float((a - b).abs().max())
+    tf32 = torch.backends.cudnn.allow_tf32
+    torch.backends.cudnn.allow_tf32 = False  # the check in float32: TF32 rounds each network its own way on CUDA
+    try:
+        with torch.inference_mode():  # the shrunk net computes what the masked one does
+            a, b = nets["filter"](x)[0], nets["filter shrunk"](x)[0]
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4), float((a - b).abs().max())
+    finally:
+        torch.backends.cudnn.allow_tf32 = tf32
     calls = {}
     for k, n in nets.items():
         calls[k] = lambda n=n: n(x)

@@ -95,8 +95,8 @@ def variants(args, data, batch) -> None:
             torch.set_num_threads(args.threads)
 
     runs["1 thread"] = one_thread
-    images = torch.rand(32, 3, *args.size)
     net = one.depth_net
+    images = torch.rand(32, 3, *args.size).to(next(net.parameters()).device)
 
     def validate(context):
         net.eval()

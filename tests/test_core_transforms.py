@@ -4,8 +4,6 @@ from __future__ import annotations
 import math
 from functools import partial
 
-import kornia.color as kc
-import kornia.enhance as ke
 import pytest
 import torch
 import torch.nn.functional as F
@@ -30,6 +28,13 @@ from augundo import (
     VerticalFlip,
 )
 
+try:  # a dev extra (make test installs it); the tests against it skip where it is missing (GPU images)
+    import kornia.color as kc
+    import kornia.enhance as ke
+except ImportError:
+    kc = ke = None
+needs_kornia = pytest.mark.skipif(kc is None, reason="kornia is not installed")
+
 B, H, W = 4, 64, 224
 LUMA = torch.tensor([0.2989, 0.587, 0.114])  # torchvision's rgb_to_grayscale (kornia's is 0.299)
 
@@ -51,6 +56,7 @@ def one(transform, batch, seed=0):
 # --------------------------------------------------------------------------- photometric references
 
 
+@needs_kornia
 def test_brightness_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Brightness((0.5, 1.5), p=1.0), batch)
@@ -62,6 +68,7 @@ def test_brightness_reference_and_kornia() -> None:
     assert torch.allclose(out["image"], ke.adjust_contrast(batch["image"], f), atol=1e-6)
 
 
+@needs_kornia
 def test_contrast_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Contrast((0.5, 1.5), p=1.0), batch)
@@ -73,6 +80,7 @@ def test_contrast_reference_and_kornia() -> None:
     assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()), atol=2e-4)
 
 
+@needs_kornia
 def test_saturation_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Saturation((0.0, 2.0), p=1.0), batch)
@@ -86,6 +94,7 @@ def test_saturation_reference_and_kornia() -> None:
     assert torch.allclose(grey["image"], gray(x).expand_as(x), atol=1e-5)
 
 
+@needs_kornia
 def test_gamma_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Gamma((0.5, 2.0), p=1.0), batch)
@@ -125,6 +134,7 @@ def _saturated(seed: int, b: int = B) -> torch.Tensor:
     return x
 
 
+@needs_kornia
 @pytest.mark.parametrize("images", ["random", "saturated", "smooth"])
 def test_hue_matches_kornia_adjust_hue(images: str) -> None:
     x = {"random": torch.rand(B, 3, 16, 24, generator=torch.Generator().manual_seed(1)),
@@ -135,6 +145,7 @@ def test_hue_matches_kornia_adjust_hue(images: str) -> None:
         assert (out["image"] - ref).abs().max() < 1e-5
 
 
+@needs_kornia
 def test_hue_blocks_do_not_change_the_numbers(monkeypatch) -> None:
     """The CPU kernel works in blocks with reused buffers; the block size (and a last, shorter
     block) must not change a single bit, and non-contiguous input must give the same numbers."""
@@ -152,6 +163,7 @@ def test_hue_blocks_do_not_change_the_numbers(monkeypatch) -> None:
     assert (whole - ref).abs().max() < 1e-5
 
 
+@needs_kornia
 def test_hue_keeps_value_and_saturation_and_is_identity_at_zero() -> None:
     x = make_batch()["image"]
     out, _, _ = one(Hue((0.0, 0.0), p=1.0), {"image": x})
@@ -207,6 +219,7 @@ def test_brightness_then_contrast_clamps_in_between() -> None:
     assert not torch.allclose(out["image"][0, 0, 0], torch.tensor([1.0, 0.45]), atol=0.05)
 
 
+@needs_kornia
 @pytest.mark.parametrize("seed", range(4))
 def test_random_colour_chains_match_torchvision_in_sequence(seed: int) -> None:
     """BRI, CON, SAT, HUE with wide per-sample ranges and p = 0.5, against the four definitions

@@ -40,7 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.args import csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
@@ -76,7 +76,7 @@ class Job:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--data", type=Path, default=None, metavar="DIR",
                    help="the world; rendered there (3 sequences x --frames at --size, --world-seed) if missing; "
                         "default OUT/world")

@@ -72,3 +72,16 @@ def yes_no_arg(text: str) -> bool:
     if value not in ("yes", "no"):
         raise argparse.ArgumentTypeError(f"expected yes or no, got {text!r}")
     return value == "yes"
+
+
+class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` that shows every option's default as the flag takes it: "(required)" for a required
+    option (no "default: None"), a list or tuple default as a comma list (``10,20,40``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.required:
+            return text if "(required)" in text else f"{text} (required)"
+        if isinstance(action.default, (list, tuple)) and "%(default)" not in text:
+            return f"{text} (default: {','.join(map(str, action.default))})"
+        return super()._get_help_string(action) or ""

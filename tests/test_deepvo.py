@@ -334,8 +334,10 @@ def test_every_option_shows_its_default_in_help(command, capsys):
     text = capsys.readouterr().out
     blocks = text.split("\n  -")[1:]
     assert len(blocks) > 5
-    missing = [b.split()[0] for b in blocks if not b.startswith("h") and "default" not in " ".join(b.split())]
+    missing = [b.split()[0] for b in blocks if not b.startswith("h")
+               and not any(s in " ".join(b.split()) for s in ("default", "(required)"))]
     assert not missing, missing
+    assert "default: (" not in " ".join(text.split())  # a tuple default shows as the comma list the flag takes
 
 
 def test_damaged_runs_wrong_widths_and_devices_are_one_line(tiny_world, tmp_path, capsys):

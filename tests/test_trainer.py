@@ -499,7 +499,7 @@ def test_pose_net_gets_imagenet_weights_whatever_the_depth_encoder(world, tmp_pa
         assert torch.equal(got, torch.cat([conv1, conv1], 1) / 2)  # ImageNet conv1, repeated and halved
 
 
-@pytest.mark.parametrize("command", ["train", "eval", "synth", "ablate"])
+@pytest.mark.parametrize("command", ["train", "eval", "synth", "ablate", "export"])
 def test_every_option_shows_its_default_in_help(command, capsys):
     from integrations.sc_depth.__main__ import main as cli
 
@@ -507,10 +507,13 @@ def test_every_option_shows_its_default_in_help(command, capsys):
         cli([command, "--help"])
     text = capsys.readouterr().out
     options = [line.split()[0] for line in text.splitlines() if line.startswith("  --")]
-    assert len(options) > 5
+    assert len(options) > 2
     blocks = text.split("\n  -")[1:]  # one block per option (help text may wrap)
-    missing = [b.split()[0] for b in blocks if not b.startswith("h") and "default:" not in " ".join(b.split())]
+    missing = [b.split()[0] for b in blocks if not b.startswith("h")
+               and not any(s in " ".join(b.split()) for s in ("default:", "(required)"))]
     assert not missing, missing
+    assert "(required) (default" not in " ".join(text.split())  # a required option has no default to show
+    assert "default: (" not in " ".join(text.split()) and "default: [" not in " ".join(text.split())  # lists: a,b
 
 
 def test_python_m_integrations_world_renders(tmp_path):

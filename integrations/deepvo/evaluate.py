@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..args import DefaultsHelpFormatter
 from ..odometry import align_list_arg, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.distributed import device_for
@@ -78,7 +79,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m integrations.deepvo eval", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     add_eval_args(p)
     p.add_argument("--align", type=align_list_arg, default=("none", "scale", "7dof"), metavar="A,B",
                    help="trajectory alignments (none, scale, 7dof, 6dof), the first one in metrics.json's "

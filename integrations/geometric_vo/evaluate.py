@@ -17,7 +17,7 @@ from pathlib import Path
 
 import cv2
 
-from ..args import size_arg
+from ..args import DefaultsHelpFormatter, size_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
@@ -59,7 +59,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
 def build_parser() -> argparse.ArgumentParser:
     d = VOSettings()
     p = argparse.ArgumentParser(prog="python -m integrations.geometric_vo eval", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     add_eval_args(p, checkpoint=False)
     p.add_argument("--align", type=align_list_arg, default=("scale", "7dof"), metavar="A,B",
                    help="trajectory alignments (scale, 7dof; none and 6dof make no sense without scale), the first "

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import check_size, csv_arg, length_list_arg, size_arg
+from ..args import DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
@@ -189,7 +189,7 @@ def add_eval_args(p: argparse.ArgumentParser, checkpoint: bool = True) -> argpar
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m integrations.sc_depth eval", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     add_eval_args(p)
     p.add_argument("--tta", type=int, default=0, metavar="N",
                    help="test-time augmentation of the depth: N copies (the frame and N-1 augmented), undone and "

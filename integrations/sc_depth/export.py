@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from ..args import DefaultsHelpFormatter
 from .cli import user_errors_as_one_line
 from .model.networks import DispResNet, PoseResNet
 from .pruning.admm import layer_tensors
@@ -87,7 +88,7 @@ def _kept(masks: object, nets: dict[str, torch.nn.Module], path: Path) -> dict[s
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m integrations.sc_depth export", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", required=True, metavar="RUN", help="run folder (its last.pt) or a .pt file (required)")
     p.add_argument("--out", required=True, metavar="FILE", help="the export file to write (required)")
     p.add_argument("--shrink", action="store_true",

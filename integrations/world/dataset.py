@@ -43,7 +43,7 @@ from typing import IO, Any
 import cv2
 import numpy as np
 
-from ..args import check_size, size_arg
+from ..args import DefaultsHelpFormatter, check_size, size_arg
 from . import build as world_build
 from . import render as world_render
 from . import scene as world_scene
@@ -231,7 +231,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     """The ``synth`` command's argument parser (``prog``: the command line its usage shows)."""
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
                                      epilog="Writes SC-Depth's prepared KITTI layout; see docs/world.md.",
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=DefaultsHelpFormatter)
 
     parser.add_argument("--out", required=True, type=Path, metavar="DIR",
                         help="folder to create (must not exist, or be empty)")

@@ -98,6 +98,12 @@ def test_export_shrink_gives_the_masked_networks_outputs(runs, tmp_path):
     assert sum(p.numel() for p in e_depth.parameters()) == small["parameters"]["depth_net"]
 
 
+def test_build_networks_names_an_unknown_encoder_depth(tmp_path):
+    for options, said in (({"num_layers": 34}, "num_layers 34, not 18 or 50"), ("x", "'options' entry is a str")):
+        with pytest.raises(ValueError, match=said):
+            build_networks({"options": options, "depth_net": {}, "pose_net": {}, "channels": {}})
+
+
 def test_export_without_shrink_is_the_dense_weights_with_zeros(runs, tmp_path, capsys):
     assert ex.main(["--checkpoint", str(runs["pattern"]), "--out", str(tmp_path / "d.pt")]) == 0
     a = torch.load(tmp_path / "d.pt", weights_only=False)["depth_net"]

@@ -160,7 +160,8 @@ class DeepVOTrainer(TrainLoop):
                  "since_best": self.since_best, "stopped": self.stopped}
         if not weights_only:
             state.update(optimizer=self.optimizer.state_dict(), clip_rng=self.clip_generator.get_state(),
-                         **rng_states(self.aug_generator))
+                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                         **rng_states(self.aug_generator))  # CUDA's: the dropout of a run on the GPU
         atomic_write(self.out / name, lambda f: torch.save(state, f))
 
     def load(self, path: Path) -> None:
@@ -181,6 +182,8 @@ class DeepVOTrainer(TrainLoop):
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             set_rng_states(self.aug_generator, ckpt)
             self.clip_generator.set_state(ckpt["clip_rng"])
+            if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
             self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
             self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
         except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:

@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from ..model.networks import DispResNet, PoseResNet
 from ..model.resnet import BasicBlock, Bottleneck
+from ..runfiles import checkpoint_layers
 from .layers import encoder_of
 
 __all__ = ["ShrunkBasicBlock", "ShrunkBottleneck", "kept_channels", "shrink", "build_networks", "NET_KEYS"]
@@ -127,9 +128,11 @@ def shrink(net: nn.Module, channels: dict[str, list[int]]) -> nn.Module:
 
 
 def build_networks(export: dict, device: torch.device | str = "cpu") -> tuple[DispResNet, PoseResNet]:
-    """The depth and pose networks of an export file's dict (shrunk or dense), weights loaded, in eval mode."""
-    opts = export.get("options", {})
-    depth_net = DispResNet(int(opts.get("num_layers", 18)))
+    """The depth and pose networks of an export file's dict (shrunk or dense), weights loaded, in eval mode.
+
+    ValueError when its options name a depth encoder other than ResNet18 or ResNet50.
+    """
+    depth_net = DispResNet(checkpoint_layers(export, "the export dict"))
     pose_net = PoseResNet(18)
     channels = export.get("channels") or {}
     for net_name, net in (("depth", depth_net), ("pose", pose_net)):

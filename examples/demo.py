@@ -92,8 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps is None:
         args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))
         args.steps = steps_for_budget(args.seconds_per_step, args.minutes)
-        print(f"[2/3] {args.seconds_per_step:.2f} s a step here: {args.steps} steps per mode fit --minutes "
-              f"{args.minutes:g}")
+        need = len(MODES) * args.steps * args.seconds_per_step * MARGIN / 60
+        if need > args.minutes:  # the fewest steps the demo runs do not fit: a slow or busy machine
+            print(f"[2/3] {args.seconds_per_step:.2f} s a step here: even the fewest, {args.steps} steps per mode, "
+                  f"take about {need:.0f} minutes, more than --minutes {args.minutes:g} (a slow or busy machine)")
+        else:
+            print(f"[2/3] {args.seconds_per_step:.2f} s a step here: {args.steps} steps per mode fit --minutes "
+                  f"{args.minutes:g}")
     results = {}
     for mode in MODES:
         run = out / mode
@@ -116,6 +121,7 @@ def _odometry_cell(result: dict, key: str) -> str:
 
 
 def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float) -> str:
+    steps_text = f"{args.steps:,} training steps are" if args.steps < 1000 else f"Even {args.steps:,} training steps are"
     lines = [
         "# Demo: SC-Depth on one short sequence, standard augmentation vs AugUndo", "",
         f"Synthetic world, trained on `{train_seq}` (first {args.max_frames} frames), {args.steps} steps, batch 4, "
@@ -133,7 +139,7 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
     lines += [
         "", f"VO segment lengths {', '.join(map(str, VO_LENGTHS))} m (the sequences are too short for KITTI's 100-800 m).",
         "", "What this shows: the whole pipeline (render, train with augment + undo, evaluate) on a CPU in minutes. "
-        "A few hundred steps are far from convergence, and one seed on one test sequence is not a significant "
+        f"{steps_text} far from convergence, and one seed on one test sequence is not a significant "
         "comparison; see the README for what a full run takes.", "",
     ]
     for mode, r in results.items():

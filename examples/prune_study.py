@@ -39,7 +39,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from integrations.args import length_list_text  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, length_list_text  # noqa: E402
 from integrations.sc_depth.runfiles import last_step  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 
@@ -96,7 +96,8 @@ def commands(a: argparse.Namespace, tag: str, seed: int) -> list[Job]:
     else:
         dense_run = out / "dense"
         dense_train = [py, "-m", "integrations.sc_depth", "train", *common, "--out", str(dense_run),
-                       "--steps", str(a.dense_steps), "--val-every", str(a.val_every), "--val-frames", str(a.val_frames)]
+                       "--steps", str(a.dense_steps), "--val-every", str(a.val_every), "--val-frames", str(a.val_frames),
+                       "--checkpoint-every", str(a.checkpoint_every)]
     dense_eval = out / "dense-eval"
     jobs.append(Job(f"{tag}-s{seed}/dense", dense_train, evaluate + ["--checkpoint", str(dense_run / "last.pt"),
                                                                       "--out", str(dense_eval)],
@@ -115,13 +116,30 @@ def commands(a: argparse.Namespace, tag: str, seed: int) -> list[Job]:
     return jobs
 
 
-def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path) -> list[str]:
-    """Run the jobs' commands as subprocesses, ``n_parallel`` at a time, dependencies first; returns failures."""
+def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path,
+             time_limit: float = 0) -> tuple[list[str], list[str]]:
+    """Run the jobs' commands as subprocesses, ``n_parallel`` at a time, dependencies first; returns the
+    failed jobs and the jobs left unfinished at ``time_limit`` seconds (0: none), whose running
+    subprocesses are stopped there (a rerun resumes them from their last checkpoint)."""
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     logs.mkdir(parents=True, exist_ok=True)
     pending, running, done, failed = list(jobs), {}, set(), []
+    deadline = time.monotonic() + time_limit if time_limit > 0 else math.inf
     while pending or running:
+        if time.monotonic() > deadline:
+            for name, (_, _, log, proc) in running.items():
+                proc.terminate()
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                log.close()
+            stopped = [*running, *(j.name for j in pending)]
+            print(f"[{time.strftime('%H:%M:%S')}] --time-limit {time_limit:g} s reached: stopped "
+                  f"{len(running)} running and {len(pending)} waiting jobs (rerun to continue)", flush=True)
+            return failed, stopped
         for job in [j for j in pending if all(d in done for d in j.after)][:max(0, n_parallel - len(running))]:
             pending.remove(job)
             steps = job_steps(job)
@@ -154,7 +172,7 @@ def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path) -> list
                 log.close()
                 done.add(name)
                 del running[name]
-    return failed
+    return failed, []
 
 
 def job_steps(job: Job) -> list[tuple[str, list[str]]]:
@@ -225,7 +243,7 @@ def seed_list(text: str) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--data", default="data/world64", help="the synthetic world (python -m integrations.world)")
     p.add_argument("--out", default="runs/prune_study", help="runs, logs, results.csv, table.md")
     p.add_argument("--table", default=None, help="markdown table file (default: OUT/table.md)")
@@ -246,12 +264,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rho", type=float, default=1e-2)
     p.add_argument("--val-every", type=int, default=100, help="validation of the dense runs trained here")
     p.add_argument("--val-frames", type=int, default=32)
-    p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of the pruned runs every N steps")
+    p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of every run trained here every N steps")
     p.add_argument("--vo-lengths", type=length_list_text, default="10,20,40,60,80",
                    help="eval's segment lengths, metres (checked here, before any training)")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--jobs", type=int, default=2, help="subprocesses at once")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each subprocess")
+    p.add_argument("--time-limit", type=float, default=0, metavar="SECONDS",
+                   help="stop the jobs still running after this long (0: no limit) and write the table of the "
+                        "finished ones; exit status 3 then, and a rerun continues the rest")
     return p
 
 
@@ -271,7 +292,9 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     out = Path(a.out)
     plan = {(t, s): commands(a, t, s) for t in a.augs for s in a.seeds}
-    failed = run_jobs([j for jobs in plan.values() for j in jobs], a.jobs, a.threads, out / "logs")
+    every = [j for jobs in plan.values() for j in jobs]
+    first = [j for j in every if not j.after]  # the dense runs, which every other job waits for
+    failed, stopped = run_jobs(first + [j for j in every if j.after], a.jobs, a.threads, out / "logs", a.time_limit)
     rows = []
     for (tag, seed), jobs in plan.items():
         for job in jobs:
@@ -287,8 +310,9 @@ def main(argv: list[str] | None = None) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     print(text)
-    print(f"wrote {out / 'results.csv'} and {path}" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
-    return 1 if failed else 0
+    print(f"wrote {out / 'results.csv'} and {path}" + (f"; FAILED: {', '.join(failed)}" if failed else "")
+          + (f"; not finished at the time limit: {', '.join(stopped)}" if stopped else ""))
+    return 1 if failed else 3 if stopped else 0
 
 
 if __name__ == "__main__":

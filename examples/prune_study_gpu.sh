@@ -2,21 +2,24 @@
 # The pruning study (examples/prune_study.py) at 128x416 with thousands of steps, on one GPU, within ~10 minutes.
 #
 #   examples/prune_study_gpu.sh [OUT]          (default OUT: runs/prune_study_gpu)
+#   PY=python3 COPY_TO=/some/dir examples/prune_study_gpu.sh   # no .venv there; copy the small result files
 #
-# Scale: three seeds (the table needs a mean and a spread), AugUndo on and off; per setting a
-# 1000-step dense run, then from it dense-continued / irregular / filter / pattern, each 250 ADMM +
-# 250 fine-tuning steps (18,000 training steps in all, batch 4), 4 jobs sharing the GPU. Not yet
-# run on a GPU (none in this project's sessions so far; a CPU smoke run at a tiny scale is a slow
-# test in tests/test_examples.py): time it once and adjust DENSE/ADMM/FT (or SEEDS=0 for a first
-# timing) if the GPU is slower.
+# Scale: three seeds (the table needs a mean and a spread), AugUndo on and off; per setting an
+# 800-step dense run, then from it dense-continued / irregular / filter / pattern, each 200 ADMM +
+# 200 fine-tuning steps (14,400 training steps in all, batch 4), 4 jobs sharing the GPU, the dense
+# runs first. LIMIT (default 500 s) stops whatever is still running then and writes the table of
+# the finished runs (exit status 3; a rerun resumes the rest from their checkpoints), so the
+# script ends within about 10 minutes whatever the GPU's speed. Not yet run on a GPU (none in this
+# project's sessions so far; a CPU smoke run at a tiny scale is a slow test in
+# tests/test_examples.py): time it once and adjust DENSE/ADMM/FT (or SEEDS=0 for a first timing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/prune_study_gpu}
-PY=${PY:-.venv/bin/python}
+if [ -z "${PY:-}" ]; then [ -x .venv/bin/python ] && PY=.venv/bin/python || PY=python3; fi
 DATA=${DATA:-data/world128}
-DENSE=${DENSE:-1000}
-ADMM=${ADMM:-250}
-FT=${FT:-250}
+DENSE=${DENSE:-800}
+ADMM=${ADMM:-200}
+FT=${FT:-200}
 SEEDS=${SEEDS:-0,1,2}
 SIZE=${SIZE:-128x416}
 FRAMES=${FRAMES:-150}
@@ -25,9 +28,16 @@ JOBS=${JOBS:-4}
 VAL_EVERY=${VAL_EVERY:-500}
 CKPT_EVERY=${CKPT_EVERY:-250}
 VO_LENGTHS=${VO_LENGTHS:-10,20,40,60,80}
+LIMIT=${LIMIT:-500}         # seconds for the jobs (0: no limit)
+COPY_TO=${COPY_TO:-}        # if set: results.csv and table.md are copied there at the end
+export AUGUNDO_FSYNC=${AUGUNDO_FSYNC:-0}  # no fsync per checkpoint: a scratch GPU machine, not a power-cut-safe disk
 if [ ! -f "$DATA/world.json" ]; then  # the CPU study's world (data/world64 from `synth ... --seed 3`: 3 sequences of 150 frames), at 128x416
   "$PY" -m integrations.world --out "$DATA" --sequences 3 --frames "$FRAMES" --seed 3 --moving-objects 2 --size "$SIZE" --no-progress
 fi
-exec "$PY" examples/prune_study.py --data "$DATA" --out "$OUT" --device "$DEVICE" --size "$SIZE" --batch-size 4 \
+status=0
+"$PY" examples/prune_study.py --data "$DATA" --out "$OUT" --device "$DEVICE" --size "$SIZE" --batch-size 4 \
   --seeds "$SEEDS" --dense-steps "$DENSE" --admm-steps "$ADMM" --finetune-steps "$FT" \
-  --val-every "$VAL_EVERY" --checkpoint-every "$CKPT_EVERY" --jobs "$JOBS" --threads 2 --vo-lengths "$VO_LENGTHS"
+  --val-every "$VAL_EVERY" --checkpoint-every "$CKPT_EVERY" --jobs "$JOBS" --threads 2 --vo-lengths "$VO_LENGTHS" \
+  --time-limit "$LIMIT" || status=$?
+if [ -n "$COPY_TO" ]; then mkdir -p "$COPY_TO" && cp "$OUT/results.csv" "$OUT/table.md" "$COPY_TO/"; fi
+exit "$status"

@@ -80,7 +80,7 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if action.required:
+        if action.required and action.option_strings:  # a positional is required by its nature
             return text if "(required)" in text else f"{text} (required)"
         if isinstance(action.default, (list, tuple)) and "%(default)" not in text:
             return f"{text} (default: {','.join(map(str, action.default))})"

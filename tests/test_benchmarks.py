@@ -134,3 +134,27 @@ def test_forward_macs_counts_what_runs():
         cin = dec_ch[i]
     dec += 9 * 16 * H * W  # the finest head
     assert bench.forward_macs(net, torch.rand(1, 3, H, W)) == enc + dec
+
+
+@pytest.mark.slow
+def test_gpu_rows_script_runs_on_the_cpu_at_tiny_scale(tmp_path):
+    """benchmarks/gpu_rows.sh is for a GPU machine, which this project has not had yet: its smoke mode
+    runs the same three scripts on the CPU at their smallest inputs (about a minute on 2 cores)."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "ALLOW_CPU": "1", "DEVICE": "cpu", "SMALL": "1"}
+    env.pop("PY", None)
+    proc = subprocess.run(["bash", str(root / "benchmarks" / "gpu_rows.sh"), str(tmp_path)], cwd=root, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    for name in ("augment", "prune_speed", "train_step"):
+        text = (tmp_path / f"{name}.txt").read_text()
+        assert text.rstrip().endswith("exit status 0"), text[-2000:]
+    assert "kornia/augundo" in (tmp_path / "augment.txt").read_text()
+    no_gpu = subprocess.run(["bash", str(root / "benchmarks" / "gpu_rows.sh"), str(tmp_path / "x")], cwd=root,
+                            env={k: v for k, v in os.environ.items() if k not in ("ALLOW_CPU", "PY")},
+                            capture_output=True, text=True, timeout=300)
+    if not torch.cuda.is_available():
+        assert no_gpu.returncode != 0 and "no CUDA device" in no_gpu.stderr

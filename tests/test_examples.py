@@ -58,24 +58,24 @@ def test_demo_summary_survives_a_test_sequence_without_depth(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script, out_var, table", [("prune_study_gpu.sh", None, "table.md"),
-                                                    ("ablation_gpu.sh", "OUT", "table.md")])
-def test_the_gpu_scripts_run_on_the_cpu_at_tiny_scale(script, out_var, table, tiny_world, tmp_path):
+@pytest.mark.parametrize("script, ablation", [("prune_study_gpu.sh", False), ("ablation_gpu.sh", True)])
+def test_the_gpu_scripts_run_on_the_cpu_at_tiny_scale(script, ablation, tiny_world, tmp_path):
     """No GPU has been lent to this project yet: the scripts' own code paths run here, on the CPU, at a
     tiny scale (about 6 and 2 minutes on 2 cores), so that a first GPU run does not fail on a typo."""
     out = tmp_path / "out"
-    env = {**os.environ, "DATA": str(tiny_world), "DEVICE": "cpu", "SIZE": "64x96", "SEEDS": "0" if out_var is None else "1",
+    env = {**os.environ, "DATA": str(tiny_world), "DEVICE": "cpu", "SIZE": "64x96", "SEEDS": "1" if ablation else "0",
            "DENSE": "2", "ADMM": "2", "FT": "2", "VAL_EVERY": "2", "CKPT_EVERY": "2", "VO_LENGTHS": "1,2",
            "STEPS": "2", "JOBS": "2", "THREADS": "2", "LIMIT": "600"}
-    if out_var:
-        env[out_var] = str(out)
-    args = ["bash", str(ROOT / "examples" / script)] + ([str(out)] if out_var is None else [])
-    proc = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    env["COPY_TO"] = str(tmp_path / "copied")  # the small result files, copied
+    env.pop("PY", None)  # the scripts' own choice: .venv/bin/python here, python3 where there is none
+    proc = subprocess.run(["bash", str(ROOT / "examples" / script), str(out)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    assert "| " in (out / table).read_text()
+    assert "| " in (out / "table.md").read_text()
+    assert (tmp_path / "copied" / "table.md").read_text() == (out / "table.md").read_text()
     with (out / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == (10 if out_var is None else 4)  # 2 augs x 5 methods; all / standard / naive / none
+    assert len(rows) == (4 if ablation else 10)  # all / standard / naive / none; 2 augs x 5 methods
     assert all(math.isfinite(float(r["abs_rel"])) for r in rows), rows
-    if out_var:  # ablation_gpu.sh reports ablate's exit status and collects whatever finished
+    if ablation:  # ablation_gpu.sh reports ablate's exit status and collects whatever finished
         assert all(r["status"] == "ok" for r in rows), rows

@@ -60,6 +60,21 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
     assert row["trapped"] is None  # a log without the diagnostics: unknown, not "not trapped"
 
 
+def test_time_limit_stops_running_and_waiting_jobs(tmp_path):
+    import sys
+    import time
+
+    study = load_example("prune_study")
+    sleep = [sys.executable, "-c", "import time; time.sleep(60)"]
+    first = study.Job("a/dense", sleep, sleep, tmp_path / "a", tmp_path / "a" / "m.json", 10)
+    second = study.Job("a/filter", sleep, sleep, tmp_path / "b", tmp_path / "b" / "m.json", 10, after=["a/dense"])
+    t0 = time.monotonic()
+    failed, stopped = study.run_jobs([first, second], 2, 1, tmp_path / "logs", time_limit=1.0)
+    assert time.monotonic() - t0 < 30  # not the 60 s sleep
+    assert failed == [] and stopped == ["a/dense", "a/filter"]
+    assert study.run_jobs([], 2, 1, tmp_path / "logs", time_limit=1.0) == ([], [])
+
+
 def test_table_has_mean_and_spread_over_seeds(tmp_path):
     study = load_example("prune_study")
     a = _args(study, tmp_path)

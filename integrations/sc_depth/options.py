@@ -254,7 +254,8 @@ def options_parser(cls: type, prog: str, description: str, defaults: dict | None
     for f in fields(cls):
         m = f.metadata
         default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
-        kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} ({'required' if m.get('shown') == 'required' else 'default: ' + _shown(default, m)})")
+        shown = "required" if m.get("shown") == "required" else f"default: {_shown(default, m)}"
+        kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} ({shown})")
         if m["action"]:
             kw["action"] = m["action"]
         else:

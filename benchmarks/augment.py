@@ -288,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         import kornia
         args.kornia, version = True, kornia.__version__
     except ImportError:  # a dev extra; without it the other columns still come
-        args.kornia, version = False, "not installed (its columns are left out)"
+        args.kornia, version = False, "not installed (its columns say n/a)"
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"torch {torch.__version__}, kornia {version}, {platform.processor() or platform.machine()}, "
@@ -303,10 +303,13 @@ def main(argv: list[str] | None = None) -> int:
             continue
         faults: dict[str, float] = {}
         r = run_device(device, args, faults)
-        kornia_ms = r.get("kornia", float("nan"))
-        print(f"{device:<7}{malloc:<9}{r['floor']:>10.1f}{r['augundo']:>12.1f}{kornia_ms:>11.1f}"
-              f"{kornia_ms / r['augundo']:>16.2f}{r['augundo'] / r['floor']:>15.2f}"
-              f"{faults['augundo']:>27.0f} / {faults.get('kornia', float('nan')):<11.0f}")
+        if "kornia" in r:
+            kornia = f"{r['kornia']:>11.1f}{r['kornia'] / r['augundo']:>16.2f}"
+            kornia_faults = f"{faults['kornia']:<11.0f}"
+        else:  # not installed
+            kornia, kornia_faults = f"{'n/a':>11}{'n/a':>16}", f"{'n/a':<11}"
+        print(f"{device:<7}{malloc:<9}{r['floor']:>10.1f}{r['augundo']:>12.1f}{kornia}"
+              f"{r['augundo'] / r['floor']:>15.2f}{faults['augundo']:>27.0f} / {kornia_faults}")
     for device in devices:
         bench_collisions(device, args.repeats)
         bench_tta(device, max(5, args.repeats // 3))

@@ -9,8 +9,8 @@
 # augment.py and prune_speed.py time the CPU rows too and add the CUDA rows by themselves;
 # train_step.py times the SC-Depth step on DEVICE at 128x416 and 256x832 (the release's size).
 set -u
+DIR=$(realpath -m -- "${1:?usage: bash benchmarks/gpu_rows.sh DIR}")  # relative to where it is called from
 cd "$(dirname "$0")/.."
-DIR=${1:?usage: bash benchmarks/gpu_rows.sh DIR}
 if [ -z "${PY:-}" ]; then [ -x .venv/bin/python ] && PY=.venv/bin/python || PY=python3; fi
 DEVICE=${DEVICE:-cuda}
 REPEATS=${REPEATS:-20}

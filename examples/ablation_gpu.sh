@@ -1,15 +1,19 @@
 #!/bin/bash
 # Part 1 of the ablation study (none / standard / naive / augundo, 3 seeds) at 128x416 and thousands
 # of steps, on one GPU, within a wall-clock limit. Runs are resumable: a second call continues, and
-# whatever finished is collected into OUT/results.csv, table.md and ablation.png.
+# whatever finished is collected into OUT/results.csv, table.md and ablation.png (exit status 124
+# when the limit stopped it, 0 when every run finished).
 #   bash examples/ablation_gpu.sh [OUT]                # defaults below (one H100: 2000 steps, 6 runs at once)
 #   STEPS=3000 LIMIT=1200 bash examples/ablation_gpu.sh
 #   PY=python3 COPY_TO=/some/dir bash examples/ablation_gpu.sh   # no .venv there; copy the small result files
 set -u
+# paths given by the caller are theirs (relative to where they called from); the defaults are the repository's
+[ -n "${1:-}" ] && OUT=$(realpath -m -- "$1") || OUT=runs/ablation-gpu
+[ -n "${DATA:-}" ] && DATA=$(realpath -m -- "$DATA")
+[ -n "${COPY_TO:-}" ] && COPY_TO=$(realpath -m -- "$COPY_TO")
 cd "$(dirname "$0")/.."
 if [ -z "${PY:-}" ]; then [ -x .venv/bin/python ] && PY=.venv/bin/python || PY=python3; fi
 DATA=${DATA:-data/world128}
-OUT=${1:-runs/ablation-gpu}
 STEPS=${STEPS:-2000}
 SIZE=${SIZE:-128x416}
 FRAMES=${FRAMES:-150}
@@ -26,7 +30,9 @@ timeout "$LIMIT" "$PY" -m integrations.sc_depth ablate --data "$DATA" --out "$OU
     --codes none --baselines standard,naive,none --seeds "$SEEDS" --jobs "$JOBS" --threads "$THREADS" \
     --steps "$STEPS" --size "$SIZE" --batch-size 4 --train-sequences seq_00 --val-every 250 \
     --checkpoint-every 250 --device "$DEVICE" --workers 1
-echo "ablate exit status $? (124: stopped at the ${LIMIT}s limit; rerun to continue)"
+status=$?
+echo "ablate exit status $status (124: stopped at the ${LIMIT}s limit; rerun to continue)"
 "$PY" -m integrations.sc_depth ablate --collect "$OUT" || exit
 cat "$OUT/table.md"
 if [ -n "$COPY_TO" ]; then mkdir -p "$COPY_TO" && cp "$OUT/results.csv" "$OUT/table.md" "$OUT/ablation.png" "$COPY_TO/"; fi
+exit "$status"  # 0 when every run finished, 124 at the time limit (the table then has what finished)

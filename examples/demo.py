@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))
         args.steps = steps_for_budget(args.seconds_per_step, args.minutes)
         need = len(MODES) * args.steps * args.seconds_per_step * MARGIN / 60
-        if need > args.minutes:  # the fewest steps the demo runs do not fit: a slow or busy machine
+        if args.steps == STEP_RANGE[0] and need > args.minutes:  # even the fewest steps do not fit: a slow or busy machine
             print(f"[2/3] {args.seconds_per_step:.2f} s a step here: even the fewest, {args.steps} steps per mode, "
                   f"take about {need:.0f} minutes, more than --minutes {args.minutes:g} (a slow or busy machine)")
         else:

@@ -128,8 +128,9 @@ def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path,
     deadline = time.monotonic() + time_limit if time_limit > 0 else math.inf
     while pending or running:
         if time.monotonic() > deadline:
-            for name, (_, _, log, proc) in running.items():
+            for _, _, _, proc in running.values():
                 proc.terminate()
+            for _, _, log, proc in running.values():
                 try:
                     proc.wait(timeout=30)
                 except subprocess.TimeoutExpired:

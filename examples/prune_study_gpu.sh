@@ -13,8 +13,11 @@
 # project's sessions so far; a CPU smoke run at a tiny scale is a slow test in
 # tests/test_examples.py): time it once and adjust DENSE/ADMM/FT (or SEEDS=0 for a first timing).
 set -euo pipefail
+# paths given by the caller are theirs (relative to where they called from); the defaults are the repository's
+[ -n "${1:-}" ] && OUT=$(realpath -m -- "$1") || OUT=runs/prune_study_gpu
+[ -n "${DATA:-}" ] && DATA=$(realpath -m -- "$DATA")
+[ -n "${COPY_TO:-}" ] && COPY_TO=$(realpath -m -- "$COPY_TO")
 cd "$(dirname "$0")/.."
-OUT=${1:-runs/prune_study_gpu}
 if [ -z "${PY:-}" ]; then [ -x .venv/bin/python ] && PY=.venv/bin/python || PY=python3; fi
 DATA=${DATA:-data/world128}
 DENSE=${DENSE:-800}
@@ -39,5 +42,5 @@ status=0
   --seeds "$SEEDS" --dense-steps "$DENSE" --admm-steps "$ADMM" --finetune-steps "$FT" \
   --val-every "$VAL_EVERY" --checkpoint-every "$CKPT_EVERY" --jobs "$JOBS" --threads 2 --vo-lengths "$VO_LENGTHS" \
   --time-limit "$LIMIT" || status=$?
-if [ -n "$COPY_TO" ]; then mkdir -p "$COPY_TO" && cp "$OUT/results.csv" "$OUT/table.md" "$COPY_TO/"; fi
+if [ -n "$COPY_TO" ] && [ -f "$OUT/table.md" ]; then mkdir -p "$COPY_TO" && cp "$OUT/results.csv" "$OUT/table.md" "$COPY_TO/"; fi
 exit "$status"

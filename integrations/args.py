@@ -76,12 +76,14 @@ def yes_no_arg(text: str) -> bool:
 
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """``--help`` that shows every option's default as the flag takes it: "(required)" for a required
-    option (no "default: None"), a list or tuple default as a comma list (``10,20,40``)."""
+    option (no "default: None"), a list or tuple default as a comma list (``10,20,40``), a size as
+    ``HxW``."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         if action.required and action.option_strings:  # a positional is required by its nature
             return text if "(required)" in text else f"{text} (required)"
         if isinstance(action.default, (list, tuple)) and "%(default)" not in text:
-            return f"{text} (default: {','.join(map(str, action.default))})"
+            sep = "x" if action.type is size_arg else ","  # a size as the flag takes it: 64x224
+            return f"{text} (default: {sep.join(map(str, action.default))})"
         return super()._get_help_string(action) or ""

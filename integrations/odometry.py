@@ -24,6 +24,7 @@ import numpy as np
 from .args import csv_arg
 from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
+from .sc_depth.runfiles import atomic_write
 
 __all__ = ["ALIGNS", "align_list_arg", "sequence_metrics", "write_outputs", "print_summary"]
 
@@ -80,7 +81,8 @@ def write_outputs(out: str | Path, trajectories: dict[str, tuple[np.ndarray | No
             by_align[align][name] = m
     result = {"odometry": by_align[aligns[0]], "align": aligns[0], "odometry_by_align": by_align,
               "vo_lengths": list(lengths), **(extra or {})}
-    (out / "metrics.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    text = json.dumps(result, indent=2, sort_keys=True) + "\n"  # atomic: a stopped eval leaves no half file
+    atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
     return result
 
 

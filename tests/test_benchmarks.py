@@ -152,9 +152,11 @@ def test_gpu_rows_script_runs_on_the_cpu_at_tiny_scale(tmp_path):
     for name in ("augment", "prune_speed", "train_step"):
         text = (tmp_path / f"{name}.txt").read_text()
         assert text.rstrip().endswith("exit status 0"), text[-2000:]
-    assert "kornia/augundo" in (tmp_path / "augment.txt").read_text()
-    no_gpu = subprocess.run(["bash", str(root / "benchmarks" / "gpu_rows.sh"), str(tmp_path / "x")], cwd=root,
-                            env={k: v for k, v in os.environ.items() if k not in ("ALLOW_CPU", "PY")},
-                            capture_output=True, text=True, timeout=300)
-    if not torch.cuda.is_available():
+    row = next(line for line in (tmp_path / "augment.txt").read_text().splitlines() if line.startswith("cpu    keep"))
+    kornia_ms = float(row.split()[4])  # kornia is a dev extra, so its column has a number here
+    assert kornia_ms > 0
+    if not torch.cuda.is_available():  # without a GPU (and without ALLOW_CPU) the script refuses to run
+        no_gpu = subprocess.run(["bash", str(root / "benchmarks" / "gpu_rows.sh"), str(tmp_path / "x")], cwd=root,
+                                env={k: v for k, v in os.environ.items() if k not in ("ALLOW_CPU", "PY")},
+                                capture_output=True, text=True, timeout=300)
         assert no_gpu.returncode != 0 and "no CUDA device" in no_gpu.stderr

@@ -56,7 +56,6 @@ def one(transform, batch, seed=0):
 # --------------------------------------------------------------------------- photometric references
 
 
-@needs_kornia
 def test_brightness_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Brightness((0.5, 1.5), p=1.0), batch)
@@ -64,11 +63,10 @@ def test_brightness_reference_and_kornia() -> None:
     assert bool(params["applied"].all()) and len(set(f.tolist())) == B
     ref = (batch["image"] * f[:, None, None, None]).clamp(0, 1)
     assert torch.allclose(out["image"], ref, atol=1e-6)
-    # kornia's adjust_contrast is the multiplicative one (its adjust_brightness adds)
-    assert torch.allclose(out["image"], ke.adjust_contrast(batch["image"], f), atol=1e-6)
+    if ke is not None:  # kornia's adjust_contrast is the multiplicative one (its adjust_brightness adds)
+        assert torch.allclose(out["image"], ke.adjust_contrast(batch["image"], f), atol=1e-6)
 
 
-@needs_kornia
 def test_contrast_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Contrast((0.5, 1.5), p=1.0), batch)
@@ -76,11 +74,11 @@ def test_contrast_reference_and_kornia() -> None:
     x = batch["image"]
     ref = (c * x + (1 - c) * gray(x).mean(dim=(2, 3), keepdim=True)).clamp(0, 1)
     assert torch.allclose(out["image"], ref, atol=1e-5)
-    # kornia's grey uses 0.299 for red: within 1e-4 of torchvision's
-    assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()), atol=2e-4)
+    if ke is not None:  # kornia's grey uses 0.299 for red: within 1e-4 of torchvision's
+        assert torch.allclose(out["image"], ke.adjust_contrast_with_mean_subtraction(x, params["factor"].float()),
+                              atol=2e-4)
 
 
-@needs_kornia
 def test_saturation_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Saturation((0.0, 2.0), p=1.0), batch)
@@ -88,20 +86,21 @@ def test_saturation_reference_and_kornia() -> None:
     x = batch["image"]
     ref = (s * x + (1 - s) * gray(x)).clamp(0, 1)
     assert torch.allclose(out["image"], ref, atol=1e-5)
-    assert torch.allclose(out["image"], ke.adjust_saturation_with_gray_subtraction(x, params["factor"].float()),
-                          atol=2e-4)
+    if ke is not None:
+        assert torch.allclose(out["image"], ke.adjust_saturation_with_gray_subtraction(x, params["factor"].float()),
+                              atol=2e-4)
     grey, _, _ = one(Saturation((0.0, 0.0), p=1.0), batch)  # factor 0 gives the luma in all channels
     assert torch.allclose(grey["image"], gray(x).expand_as(x), atol=1e-5)
 
 
-@needs_kornia
 def test_gamma_reference_and_kornia() -> None:
     batch = make_batch()
     out, _, params = one(Gamma((0.5, 2.0), p=1.0), batch)
     gm = params["gamma"].float()
     ref = batch["image"].clamp(0, 1) ** gm[:, None, None, None]
     assert torch.allclose(out["image"], ref, atol=1e-6)
-    assert torch.allclose(out["image"], ke.adjust_gamma(batch["image"], gm), atol=1e-6)
+    if ke is not None:
+        assert torch.allclose(out["image"], ke.adjust_gamma(batch["image"], gm), atol=1e-6)
 
 
 def _hsv_hue_change(before: torch.Tensor, after: torch.Tensor) -> torch.Tensor:
@@ -145,7 +144,6 @@ def test_hue_matches_kornia_adjust_hue(images: str) -> None:
         assert (out["image"] - ref).abs().max() < 1e-5
 
 
-@needs_kornia
 def test_hue_blocks_do_not_change_the_numbers(monkeypatch) -> None:
     """The CPU kernel works in blocks with reused buffers; the block size (and a last, shorter
     block) must not change a single bit, and non-contiguous input must give the same numbers."""
@@ -159,8 +157,9 @@ def test_hue_blocks_do_not_change_the_numbers(monkeypatch) -> None:
         assert torch.equal(fn.hue_(x.clone(), shift), whole)
     strided = x.clone().permute(0, 1, 3, 2).contiguous().permute(0, 1, 3, 2)  # same values, other strides
     assert torch.equal(fn.hue_(strided, shift), whole)
-    ref = ke.adjust_hue(x, (2 * math.pi * shift).float())
-    assert (whole - ref).abs().max() < 1e-5
+    if ke is not None:
+        ref = ke.adjust_hue(x, (2 * math.pi * shift).float())
+        assert (whole - ref).abs().max() < 1e-5
 
 
 @needs_kornia

@@ -79,3 +79,12 @@ def test_the_gpu_scripts_run_on_the_cpu_at_tiny_scale(script, ablation, tiny_wor
     assert all(math.isfinite(float(r["abs_rel"])) for r in rows), rows
     if ablation:  # ablation_gpu.sh reports ablate's exit status and collects whatever finished
         assert all(r["status"] == "ok" for r in rows), rows
+
+
+@pytest.mark.parametrize("example", ["vo_baselines", "prune_study"])
+def test_the_studies_help_shows_defaults_as_their_flags_take_them(example):
+    text = " ".join(load_example(example).build_parser().format_help().split())
+    assert "default: (" not in text and "default: [" not in text  # lists as a,b
+    assert not any(f"default: {h},{w}" in text for h, w in ((64, 224), (128, 416)))  # sizes as HxW
+    if example == "vo_baselines":
+        assert "(default: 64x224)" in text

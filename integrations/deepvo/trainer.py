@@ -160,7 +160,7 @@ class DeepVOTrainer(TrainLoop):
                  "since_best": self.since_best, "stopped": self.stopped}
         if not weights_only:
             state.update(optimizer=self.optimizer.state_dict(), clip_rng=self.clip_generator.get_state(),
-                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                         cuda_rng=torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
                          **rng_states(self.aug_generator))  # CUDA's: the dropout of a run on the GPU
         atomic_write(self.out / name, lambda f: torch.save(state, f))
 
@@ -182,7 +182,7 @@ class DeepVOTrainer(TrainLoop):
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             set_rng_states(self.aug_generator, ckpt)
             self.clip_generator.set_state(ckpt["clip_rng"])
-            if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+            if ckpt.get("cuda_rng") is not None and self.device.type == "cuda":
                 torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
             self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
             self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])

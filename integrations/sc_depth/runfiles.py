@@ -226,6 +226,11 @@ class Checkpoints:
         self.extras = extras or {}
         self.optional = optional or {}
 
+    def _on_cuda(self) -> bool:
+        """Whether the run trains on a GPU (then CUDA's RNG states are saved; a CPU run on a machine
+        with a GPU does not create CUDA contexts to read them)."""
+        return any(p.is_cuda for net in self.nets.values() for p in net.parameters())
+
     def save(self, name: str, step: int, best: float, weights_only: bool = False) -> None:
         """Write RUN/name atomically; ``weights_only`` keeps the weights, step, best and options."""
         state = {**{k: n.state_dict() for k, n in self.nets.items()}, "step": step, "best_abs_rel": best,
@@ -234,7 +239,7 @@ class Checkpoints:
             everyone = self.dp.gather_object(rng_states(self.generator))
             rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
             state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
-                         cuda_rng=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+                         cuda_rng=torch.cuda.get_rng_state_all() if self._on_cuda() else None)
         state.update({k: e.state_dict() for k, e in {**self.extras, **self.optional}.items()})
         if self.dp.rank == 0:
             atomic_write(self.out / name, lambda f: torch.save(state, f))
@@ -275,7 +280,7 @@ class Checkpoints:
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
             set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
-            if ckpt.get("cuda_rng") is not None and torch.cuda.is_available():
+            if ckpt.get("cuda_rng") is not None and self._on_cuda():
                 torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
         except damage as e:
             raise _damaged(path, "RNG states", e) from None

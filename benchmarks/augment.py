@@ -40,6 +40,10 @@ Two more tables:
 * tta: ``augundo.tta(model, batch, pipe, n=8)`` (copies augmented and undone in one batched
   call each) against 8 separate calls (augment, predict, undo, per copy) merged the same way,
   on a small convolutional model, with the model's own time for reference.
+
+``--stages`` prints instead what each stage of the preset costs (the preset with that stage's codes
+disabled, the other draws unchanged, freed memory kept) and the kornia / augundo ratio the whole
+would reach if that stage cost nothing.
 """
 from __future__ import annotations
 
@@ -260,6 +264,37 @@ def bench_tta(device: str, repeats: int, n: int = 8) -> None:
     print(f"{'separate / default':<21}{r['8 separate calls'] / r['tta n=8 (default)']:>8.2f}")
 
 
+STAGES = {"colour (BRI CON SAT HUE)": ["BRI", "CON", "SAT", "HUE"], "occlusion (RMI RMP)": ["RMI", "RMP"],
+          "geometry (FLP TRN RZD RZU ROT)": ["FLP", "TRN", "RZD", "RZU", "ROT"]}
+
+
+def bench_stages(device: str, args) -> None:
+    """``--stages``: what each stage of the preset costs, as the preset with that stage's codes disabled
+    (same draws otherwise), interleaved with kornia and the floor; and the kornia / augundo ratio the
+    whole would reach if that stage cost nothing."""
+    h, w = args.size
+    batch = make_inputs(args.batch, h, w, device)
+    pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
+
+    def variant(disable):
+        pipe = augundo.preset("kitti-completion", disable=disable)
+        gen = torch.Generator().manual_seed(0)
+        return lambda: pipe(batch, generator=gen)[1].undo(pred)
+
+    every = [c for codes in STAGES.values() for c in codes]
+    fns = {"augundo": variant(()), **{f"without {k}": variant(v) for k, v in STAGES.items()},
+           "nothing applied (checks, record, undo)": variant(every), "floor": bench_floor(batch, pred, args.repeats + 3)}
+    if args.kornia:
+        fns["kornia"] = bench_kornia(batch, pred)
+    r = timed(fns, args.repeats, device)
+    print(f"\nstages of kitti-completion + undo ({device}; each row: the preset with those codes disabled)")
+    print(f"{'':<48}{'ms':>8}{'stage ms':>10}{'kornia / rest':>15}")
+    for name, ms in r.items():
+        stage = r["augundo"] - ms if name.startswith("without") else None
+        ratio = f"{r['kornia'] / ms:>15.2f}" if "kornia" in r and name.startswith(("augundo", "without")) else ""
+        print(f"{name:<48}{ms:>8.1f}" + (f"{stage:>10.1f}" if stage is not None else f"{'':>10}") + ratio)
+
+
 def run_device(device: str, args, faults: dict | None = None) -> dict[str, float]:
     h, w = args.size
     batch = make_inputs(args.batch, h, w, device)
@@ -282,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="CPU rows: with the C library's default malloc (glibc hands large freed blocks back "
                         "to the kernel, so later calls pay page faults to map them again), with freed memory "
                         "kept (keep_freed_memory: no call pays for another's frees), or both, in that order")
+    p.add_argument("--stages", action="store_true",
+                   help="instead of the tables: each stage's cost (the preset with its codes disabled) and the "
+                        "kornia / augundo ratio if that stage cost nothing (with freed memory kept)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
@@ -291,6 +329,11 @@ def main(argv: list[str] | None = None) -> int:
         args.kornia, version = False, "not installed (its columns say n/a)"
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    if args.stages:
+        memory.keep_freed_memory()
+        for device in devices:
+            bench_stages(device, args)
+        return 0
     print(f"torch {torch.__version__}, kornia {version}, {platform.processor() or platform.machine()}, "
           f"{args.threads} threads, B={args.batch}, 3x{args.size[0]}x{args.size[1]}, medians of {args.repeats}")
     print(f"{'device':<7}{'malloc':<9}{'floor ms':>10}{'augundo ms':>12}{'kornia ms':>11}{'kornia/augundo':>16}"

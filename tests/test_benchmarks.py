@@ -160,3 +160,8 @@ def test_gpu_rows_script_runs_on_the_cpu_at_tiny_scale(tmp_path):
                                 env={k: v for k, v in os.environ.items() if k not in ("ALLOW_CPU", "PY")},
                                 capture_output=True, text=True, timeout=300)
         assert no_gpu.returncode != 0 and "no CUDA device" in no_gpu.stderr
+
+
+def test_augment_benchmark_stages(capsys):
+    out = _run("augment", ["--stages", "--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1"], capsys)
+    assert "without colour (BRI CON SAT HUE)" in out and "nothing applied" in out and "kornia / rest" in out

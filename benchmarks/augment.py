@@ -272,9 +272,7 @@ def bench_stages(device: str, args) -> None:
     """``--stages``: what each stage of the preset costs, as the preset with that stage's codes disabled
     (same draws otherwise), interleaved with kornia and the floor; and the kornia / augundo ratio the
     whole would reach if that stage cost nothing."""
-    h, w = args.size
-    batch = make_inputs(args.batch, h, w, device)
-    pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
+    batch, pred = main_inputs(args, device)
 
     def variant(disable):
         pipe = augundo.preset("kitti-completion", disable=disable)
@@ -295,10 +293,15 @@ def bench_stages(device: str, args) -> None:
         print(f"{name:<48}{ms:>8.1f}" + (f"{stage:>10.1f}" if stage is not None else f"{'':>10}") + ratio)
 
 
-def run_device(device: str, args, faults: dict | None = None) -> dict[str, float]:
+def main_inputs(args, device: str) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """The main table's batch and the 1-channel prediction to undo (the stages table uses the same)."""
     h, w = args.size
-    batch = make_inputs(args.batch, h, w, device)
     pred = torch.rand(args.batch, 1, h, w, generator=torch.Generator().manual_seed(1)).to(device)
+    return make_inputs(args.batch, h, w, device), pred
+
+
+def run_device(device: str, args, faults: dict | None = None) -> dict[str, float]:
+    batch, pred = main_inputs(args, device)
     fns = {"floor": bench_floor(batch, pred, args.repeats + 3), "augundo": bench_augundo(batch, pred)}
     if args.kornia:
         fns["kornia"] = bench_kornia(batch, pred)

@@ -15,7 +15,6 @@ The metrics are SC-Depth's own functions (KITTI devkit drift, Umeyama alignment)
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import numpy as np
 from .args import csv_arg
 from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
-from .sc_depth.runfiles import atomic_write
+from .sc_depth.runfiles import write_json
 
 __all__ = ["ALIGNS", "align_list_arg", "sequence_metrics", "write_outputs", "print_summary"]
 
@@ -81,8 +80,7 @@ def write_outputs(out: str | Path, trajectories: dict[str, tuple[np.ndarray | No
             by_align[align][name] = m
     result = {"odometry": by_align[aligns[0]], "align": aligns[0], "odometry_by_align": by_align,
               "vo_lengths": list(lengths), **(extra or {})}
-    text = json.dumps(result, indent=2, sort_keys=True) + "\n"  # atomic: a stopped eval leaves no half file
-    atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
+    write_json(out / "metrics.json", result)  # atomic: a stopped eval leaves no half file
     return result
 
 

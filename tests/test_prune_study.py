@@ -72,7 +72,9 @@ def test_time_limit_stops_running_and_waiting_jobs(tmp_path):
     failed, stopped = study.run_jobs([first, second], 2, 1, tmp_path / "logs", time_limit=1.0)
     assert time.monotonic() - t0 < 30  # not the 60 s sleep
     assert failed == [] and stopped == ["a/dense", "a/filter"]
-    assert study.run_jobs([], 2, 1, tmp_path / "logs", time_limit=1.0) == ([], [])
+    quick = [sys.executable, "-c", "pass"]  # a limit that is not reached stops nothing
+    done = study.Job("c/dense", quick, quick, tmp_path / "c", tmp_path / "c" / "m.json", 10)
+    assert study.run_jobs([done], 2, 1, tmp_path / "logs", time_limit=60.0) == ([], [])
 
 
 def test_table_has_mean_and_spread_over_seeds(tmp_path):

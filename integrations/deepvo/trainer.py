@@ -27,11 +27,13 @@ from ..sc_depth.distributed import device_for
 from ..sc_depth.runfiles import (
     atomic_write,
     checkpoint_options,
+    cuda_rng_states,
     first_line,
     jsonish,
     load_optimizer_state,
     read_checkpoint,
     rng_states,
+    set_cuda_rng_states,
     set_rng_states,
 )
 from ..sc_depth.runfiles import load_weights as sc_load_weights
@@ -160,8 +162,7 @@ class DeepVOTrainer(TrainLoop):
                  "since_best": self.since_best, "stopped": self.stopped}
         if not weights_only:
             state.update(optimizer=self.optimizer.state_dict(), clip_rng=self.clip_generator.get_state(),
-                         cuda_rng=torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
-                         **rng_states(self.aug_generator))  # CUDA's: the dropout of a run on the GPU
+                         cuda_rng=cuda_rng_states(self.device.type == "cuda"), **rng_states(self.aug_generator))
         atomic_write(self.out / name, lambda f: torch.save(state, f))
 
     def load(self, path: Path) -> None:
@@ -182,8 +183,7 @@ class DeepVOTrainer(TrainLoop):
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             set_rng_states(self.aug_generator, ckpt)
             self.clip_generator.set_state(ckpt["clip_rng"])
-            if ckpt.get("cuda_rng") is not None and self.device.type == "cuda":
-                torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+            set_cuda_rng_states(ckpt.get("cuda_rng"), self.device.type == "cuda")
             self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
             self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
         except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:

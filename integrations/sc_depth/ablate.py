@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import re
@@ -43,7 +42,7 @@ import numpy as np
 from ..args import length_list_text
 from ..loop import clear_unresumable
 from .cli import USER_ERRORS
-from .runfiles import last_step, read_json
+from .runfiles import last_step, read_json, write_json
 from .stats import trapped, trapped_count
 
 __all__ = ["Variant", "plan", "collect", "main", "DEPTH_KEYS", "ODOMETRY_KEYS"]
@@ -187,7 +186,7 @@ def run_job(job: Job, data: str, preset: str, train_opts: list[str], eval_opts: 
         result = {"status": "failed", "error": f"{type(e).__name__}: {e}".strip()}
         (job.folder / "error.txt").write_text(traceback.format_exc())
     result["seconds"] = round(time.monotonic() - start, 1)
-    (job.folder / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(job.folder / "result.json", result)
     return result
 
 

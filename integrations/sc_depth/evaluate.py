@@ -15,7 +15,6 @@ trajectory of each sequence in KITTI format (``EVAL/<seq>.txt``, readable by evo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -32,7 +31,7 @@ from .distributed import device_for
 from .metrics import align_trajectory, chain_relative_poses, depth_metrics, from_first_pose, odometry_metrics, write_kitti_poses
 from .model.geometry import pose_vec2mat
 from .model.networks import DispResNet, PoseResNet
-from .runfiles import atomic_write, checkpoint_layers, checkpoint_options, first_line, load_weights, read_checkpoint
+from .runfiles import checkpoint_layers, checkpoint_options, first_line, load_weights, read_checkpoint, write_json
 from .tta import TTA_AUGS, predict_depth
 
 DEFAULT_LENGTHS = (100, 200, 300, 400, 500, 600, 700, 800)
@@ -167,8 +166,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry,
               "tta": {"n": tta, "aug": tta_aug} if tta > 1 else None,
               "protocol": {"align": align, "garg_crop": bool(garg_crop)}}
-    text = json.dumps(result, indent=2, sort_keys=True) + "\n"  # atomic: a stopped eval leaves no half file
-    atomic_write(out / "metrics.json", lambda f: f.write(text.encode()))
+    write_json(out / "metrics.json", result)  # atomic: a stopped eval leaves no half file
     return result
 
 

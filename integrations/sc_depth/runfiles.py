@@ -22,7 +22,8 @@ from typing import IO, Any
 import torch
 
 __all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "checkpoint_layers", "check_optimizer_state",
-           "load_optimizer_state", "read_json", "rng_states", "set_rng_states", "CsvLog", "read_log", "last_step",
+           "load_optimizer_state", "read_json", "write_json", "rng_states", "set_rng_states", "cuda_rng_states",
+           "set_cuda_rng_states", "CsvLog", "read_log", "last_step",
            "Checkpoints", "jsonish", "load_init_weights", "first_line", "load_weights"]
 
 
@@ -95,6 +96,18 @@ def rng_states(generator: torch.Generator) -> dict:
 def set_rng_states(generator: torch.Generator, states: dict) -> None:
     generator.set_state(states["aug_rng"])
     torch.set_rng_state(states["torch_rng"])
+
+
+def cuda_rng_states(on_cuda: bool) -> list | None:
+    """CUDA's RNG states for a checkpoint of a run that trains on a GPU (its dropout and other draws
+    there), else None: a CPU run on a machine with a GPU creates no CUDA context to read them."""
+    return torch.cuda.get_rng_state_all() if on_cuda else None
+
+
+def set_cuda_rng_states(states: list | None, on_cuda: bool) -> None:
+    """Restore :func:`cuda_rng_states` on a resume (on a GPU, of a run saved on a GPU)."""
+    if states is not None and on_cuda:
+        torch.cuda.set_rng_state_all(states)
 
 
 def jsonish(v: Any) -> Any:
@@ -239,7 +252,7 @@ class Checkpoints:
             everyone = self.dp.gather_object(rng_states(self.generator))
             rngs = everyone[0] if self.dp.world_size == 1 else {k: [r[k] for r in everyone] for k in everyone[0]}
             state.update(optimizer=self.optimizer.state_dict(), world_size=self.dp.world_size, **rngs,
-                         cuda_rng=torch.cuda.get_rng_state_all() if self._on_cuda() else None)
+                         cuda_rng=cuda_rng_states(self._on_cuda()))
         state.update({k: e.state_dict() for k, e in {**self.extras, **self.optional}.items()})
         if self.dp.rank == 0:
             atomic_write(self.out / name, lambda f: torch.save(state, f))
@@ -280,8 +293,7 @@ class Checkpoints:
         try:  # plain objects: a damaged one must name the file, not raise from inside torch
             pick = (lambda v: v[self.dp.rank]) if world_size > 1 else (lambda v: v)
             set_rng_states(self.generator, {k: pick(ckpt[k]) for k in ("aug_rng", "torch_rng")})
-            if ckpt.get("cuda_rng") is not None and self._on_cuda():
-                torch.cuda.set_rng_state_all(ckpt["cuda_rng"])
+            set_cuda_rng_states(ckpt.get("cuda_rng"), self._on_cuda())
         except damage as e:
             raise _damaged(path, "RNG states", e) from None
         try:
@@ -322,6 +334,14 @@ def load_optimizer_state(optimizer: torch.optim.Optimizer, saved: object, path: 
         optimizer.load_state_dict(saved)
     except (ValueError, KeyError, TypeError, RuntimeError, AttributeError, IndexError) as e:
         raise ValueError(f"{path}: its optimizer state does not fit this run ({first_line(e)})") from None
+
+
+def write_json(path: Path, data: object) -> None:
+    """``data`` as indented JSON with sorted keys, written atomically (:func:`atomic_write`): a run or an
+    eval stopped while writing it leaves the old file or none, never half of one (``metrics.json``,
+    ``result.json``)."""
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    atomic_write(Path(path), lambda f: f.write(text.encode()))
 
 
 def read_json(path: Path) -> dict:

@@ -87,12 +87,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=4, help="batch size of every learned method")
     p.add_argument("--size", type=size_arg, default=(64, 224), metavar="HxW", help="frame size")
     p.add_argument("--train-sequences", type=csv_arg, default=["seq_00"], metavar="A", help="the training sequence")
-    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="frames of it (None: all)")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="frames of it (default: all)")
     p.add_argument("--vo-lengths", type=length_list_arg, default=(10, 20, 40, 60, 80), metavar="L1,L2",
                    help="KITTI segment lengths, metres")
     p.add_argument("--align", choices=("scale", "7dof"), default="scale", help="alignment of the table")
     p.add_argument("--deepvo-width", type=float, default=0.25, help="DeepVO --width (channels of Table I x this)")
-    p.add_argument("--deepvo-hidden", type=int, default=None, help="DeepVO LSTM units; None: 1000 x width")
+    p.add_argument("--deepvo-hidden", type=int, default=None, help="DeepVO LSTM units (default: 1000 x width)")
     p.add_argument("--deepvo-val-every", type=int, default=50, help="DeepVO validation interval (steps)")
     p.add_argument("--deepvo-patience", type=int, default=4, help="DeepVO early stop (validations)")
     p.add_argument("--methods", type=csv_arg, default=list(METHODS), metavar="M1,M2",

@@ -9,7 +9,7 @@ import argparse
 import numbers
 
 __all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "length_list_arg", "length_list_text",
-           "yes_no_arg"]
+           "yes_no_arg", "shown_default", "DefaultsHelpFormatter"]
 
 
 def check_size(size: tuple[int, int]) -> None:
@@ -74,16 +74,33 @@ def yes_no_arg(text: str) -> bool:
     return value == "yes"
 
 
+def shown_default(value: object, kind: object = None) -> str:
+    """A default as a user would type it on the command line (``kind``: the option's ``type=``):
+    ``128x416`` for a size, ``yes``/``no`` for a :func:`yes_no_arg`, ``on``/``off`` for a switch,
+    ``a,b`` for a list, ``none`` for nothing. The one rule for every ``--help`` of the project: the
+    options tables of the trainers and :class:`DefaultsHelpFormatter` of the hand-written parsers."""
+    if kind is yes_no_arg:
+        return "yes" if value else "no"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, tuple) and len(value) == 2 and kind is size_arg:
+        return f"{value[0]}x{value[1]}"
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value)) or "none"
+    return "none" if value is None or value == "" else str(value)
+
+
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """``--help`` that shows every option's default as the flag takes it: "(required)" for a required
-    option (no "default: None"), a list or tuple default as a comma list (``10,20,40``), a size as
-    ``HxW``."""
+    """``--help`` that shows every option's default as the flag takes it (:func:`shown_default`):
+    "(required)" for a required option (no "default: None"), a list as a comma list (``10,20,40``),
+    a size as ``HxW``, a switch as on/off."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         if action.required and action.option_strings:  # a positional is required by its nature
             return text if "(required)" in text else f"{text} (required)"
-        if isinstance(action.default, (list, tuple)) and "%(default)" not in text:
-            sep = "x" if action.type is size_arg else ","  # a size as the flag takes it: 64x224
-            return f"{text} (default: {sep.join(map(str, action.default))})"
-        return super()._get_help_string(action) or ""
+        if "(default: " in text:  # the help says what the default means (a computed one)
+            return text
+        if "%(default)" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+            return super()._get_help_string(action) or ""
+        return f"{text} (default: {shown_default(action.default, action.type)})"

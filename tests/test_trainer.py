@@ -560,3 +560,24 @@ def test_out_of_range_flags_exit_with_a_message(tiny_world, tmp_path, capsys, ar
     with pytest.raises(SystemExit) as e:
         parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "x")] + argv)
     assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_hand_written_parsers_show_defaults_as_the_options_tables_do():
+    """One rule (integrations.args.shown_default) for both kinds of --help: a switch is on/off, a
+    size HxW, a list a comma list, nothing 'none', and a help that says what its default means keeps it."""
+    import argparse
+
+    from integrations.args import DefaultsHelpFormatter, shown_default, size_arg, yes_no_arg
+    from integrations.sc_depth.options import _shown
+
+    cases = [(False, None), (True, None), ((64, 224), size_arg), ((10, 20), None), ([], None), (None, None),
+             (True, yes_no_arg), (0.5, None)]
+    assert [shown_default(v, k) for v, k in cases] == ["off", "on", "64x224", "10,20", "none", "none", "yes", "0.5"]
+    assert all(_shown(v, {"type": k}) == shown_default(v, k) for v, k in cases)
+    p = argparse.ArgumentParser(formatter_class=DefaultsHelpFormatter)
+    p.add_argument("--flag", action="store_true", help="a switch")
+    p.add_argument("--size", type=size_arg, default=(64, 224), help="a size")
+    p.add_argument("--which", default=None, help="which (default: every one)")
+    text = " ".join(p.format_help().split())
+    assert "a switch (default: off)" in text and "a size (default: 64x224)" in text
+    assert "which (default: every one)" in text and "(default: none)" not in text

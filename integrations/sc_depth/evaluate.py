@@ -180,7 +180,7 @@ def add_eval_args(p: argparse.ArgumentParser, checkpoint: bool = True) -> argpar
     p.add_argument("--out", required=True, metavar="EVAL", help="folder for metrics.json, trajectories, pictures "
                    "(required)")
     p.add_argument("--sequences", type=csv_arg, default=None, metavar="A,B",
-                   help="sequences to evaluate; None: the names in test.txt")
+                   help="sequences to evaluate (default: the names in test.txt)")
     p.add_argument("--vo-lengths", type=length_list_arg, default=DEFAULT_LENGTHS, metavar="L1,L2",
                    help="KITTI segment lengths in metres (short sequences need shorter ones)")
     return p
@@ -197,7 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the copies' augmentation: a horizontal flip, and a zoom-in by 1.0-1.1 for flip+zoom")
     p.add_argument("--align", choices=ALIGNS, default="scale",
                    help="trajectory alignment before the odometry errors (the release's VO script: 7dof)")
-    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="input size; None: the run's training size")
+    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="input size (default: the run's training size)")
     p.add_argument("--garg-crop", action="store_true", help="evaluate depth inside the Garg crop")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="device")
     return p

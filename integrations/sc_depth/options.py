@@ -17,7 +17,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import check_size, csv_arg, size_arg, yes_no_arg
+from ..args import check_size, csv_arg, shown_default, size_arg, yes_no_arg
 from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
@@ -151,18 +151,11 @@ def _flag(name: str) -> str:
 
 
 def _shown(value: Any, meta: dict) -> str:
-    """A default as a user would type it: 128x416, yes/no, a,b, none."""
+    """A default as a user would type it (:func:`~integrations.args.shown_default`), or the field's
+    own ``shown`` text where it has one (a switch that is off, an option whose default is computed)."""
     if meta.get("shown") and value in (None, "", True) or (meta.get("shown") and meta.get("action") == "store_false"):
         return meta["shown"]
-    if meta.get("type") is yes_no_arg:
-        return "yes" if value else "no"
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if isinstance(value, tuple) and len(value) == 2 and meta.get("type") is size_arg:
-        return f"{value[0]}x{value[1]}"
-    if isinstance(value, (list, tuple)):
-        return ",".join(map(str, value)) or "none"
-    return "none" if value is None or value == "" else str(value)
+    return shown_default(value, meta.get("type"))
 
 
 def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, hint: str = "") -> dict:

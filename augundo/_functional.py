@@ -530,9 +530,9 @@ def scatter_points(
     (or not kept) are dropped. When several land on one pixel the nearest (smallest depth) keeps
     it (one ``scatter_reduce`` over keys ordered by depth; equal depths, and float64 depths
     closer than float32 resolution, go by raster order). With
-    ``collisions="neighbour"`` each displaced point then takes the free pixel of the 3x3
-    neighbourhood of its pixel whose centre is nearest to its exact destination (contention for
-    a free pixel again goes to the nearest depth); a point with no free neighbour is dropped.
+    ``collisions="neighbour"`` the displaced points then go, nearest depth first, each to the free
+    pixel of its pixel's 3x3 neighbourhood whose centre is nearest to its exact destination; a
+    point with no free neighbour left is dropped (:func:`_place_displaced`).
     ``"drop"`` drops every displaced point.
 
     Args:
@@ -585,21 +585,17 @@ def scatter_points(
 _NEIGHBOURS = ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
 
 
-def _first_per_key(keys: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """(M,) bool: for each distinct key, the entry with the smallest z (ties: the first)."""
-    order = torch.argsort(z, stable=True)
-    order = order[torch.argsort(keys[order], stable=True)]
-    sk = keys[order]
-    first = torch.ones_like(sk, dtype=torch.bool)
-    first[1:] = sk[1:] != sk[:-1]
-    win = torch.zeros_like(first)
-    win[order[first]] = True
-    return win
-
-
 def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
     """Give each point that lost its pixel (``lost``: indices) the nearest free pixel of its 3x3
-    neighbourhood, in place in ``out``; contention for a free pixel goes to the nearest depth."""
+    neighbourhood, in place in ``out``: the displaced points in order of depth, nearest first, each
+    taking the free neighbour whose centre is nearest to its exact destination (equal depths: raster
+    order); a point with no free neighbour left is dropped.
+
+    That order is sequential, but it is computed in rounds: every unplaced point asks for its nearest
+    free neighbour, and the ask is granted when no nearer unplaced point has that pixel among its own
+    free neighbours (so no nearer point could take it first). The nearest unplaced point is always
+    granted, so each round places or drops at least one point; conflicts are local, so a few rounds
+    place them all."""
     h, w = size
     dump = out.numel() - 1
     d = torch.tensor(_NEIGHBOURS, device=out.device)  # (8,2)
@@ -611,15 +607,20 @@ def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
     keys = (sample[lost, None] * (h * w) + cy * w + cx).masked_fill(~ok, dump).gather(1, order)  # nearest first
     usable = ok.gather(1, order)
     zl = z[lost]
+    # a point's priority, ordered like its depth (positive floats order like their bits), ties by index;
+    # stored inverted so that the buffer starts at zero and "amin" becomes "amax" (as in scatter_points)
+    rank = torch.iinfo(torch.int64).max - ((zl.to(torch.float32).view(torch.int32).to(torch.int64) << 32)
+                                           | torch.arange(lost.numel(), device=out.device))
+    best = torch.zeros(dump + 1, dtype=torch.int64, device=out.device)
     remaining = torch.arange(lost.numel(), device=out.device)
-    for r in range(len(_NEIGHBOURS)):
-        if remaining.numel() == 0:
-            break
-        k = keys[remaining, r]
-        free = usable[remaining, r] & (out[k] == 0)
-        cand = free.nonzero().squeeze(1)
-        win = cand[_first_per_key(k[cand], zl[remaining[cand]])]
-        out[k[win]] = zl[remaining[win]]
-        placed = torch.zeros_like(free)
-        placed[win] = True
-        remaining = remaining[~placed]
+    while remaining.numel():
+        k = keys[remaining]
+        free = usable[remaining] & (out[k] == 0)  # (R,8)
+        has = free.any(1)
+        pick = k.gather(1, free.to(torch.uint8).argmax(1, keepdim=True)).squeeze(1)  # the nearest free one
+        asked = k[free]
+        best.scatter_reduce_(0, asked, rank[remaining, None].expand_as(k)[free], reduce="amax", include_self=True)
+        granted = has & (best[pick] == rank[remaining])
+        best[asked] = 0  # the buffer is zero again for the next round (only these entries were written)
+        out[pick[granted]] = zl[remaining[granted]]
+        remaining = remaining[has & ~granted]

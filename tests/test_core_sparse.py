@@ -94,6 +94,60 @@ def test_displaced_points_keep_their_depth_and_take_the_nearest_free_neighbour()
     assert moved > 0.02 * len(where)  # collisions did happen and were resolved by moving
 
 
+def sequential_reference(sp: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """The documented rule, one point at a time in plain Python (float64 destinations): each pixel's
+    nearest point (raster order on equal depths) keeps it; then the displaced points, nearest depth
+    first, each take the free pixel of their 3x3 neighbourhood whose centre is nearest to the exact
+    destination (raster order of the neighbourhood on equal distances), or are dropped."""
+    _, _, h, w = sp.shape
+    out = torch.zeros_like(sp)
+    for b in range(sp.shape[0]):
+        ii, jj = torch.nonzero(sp[b, 0], as_tuple=True)
+        pts = []
+        for n, (i, j) in enumerate(zip(ii.tolist(), jj.tolist())):
+            x, y, _ = (matrix[b].double() @ torch.tensor([j + 0.5, i + 0.5, 1.0], dtype=torch.float64)).tolist()
+            if 0 <= x < w and 0 <= y < h:
+                pts.append((float(sp[b, 0, i, j]), n, x, y))
+        pts.sort()  # nearest first, then raster order
+        o, displaced = out[b, 0], []
+        for z, _, x, y in pts:
+            if o[int(y), int(x)] == 0:
+                o[int(y), int(x)] = z
+            else:
+                displaced.append((z, x, y))
+        for z, x, y in displaced:  # already in depth order
+            cands = [((c + 0.5 - x) ** 2 + (r + 0.5 - y) ** 2, k, r, c)
+                     for k, (dc, dr) in enumerate(((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)))
+                     for r, c in [(int(y) + dr, int(x) + dc)] if 0 <= r < h and 0 <= c < w and o[r, c] == 0]
+            if cands:
+                _, _, r, c = min(cands)
+                o[r, c] = z
+    return out
+
+
+def test_displaced_points_are_placed_nearest_depth_first() -> None:
+    """A nearer displaced point is not beaten to a free pixel by a farther one (a review's case: the
+    rounds used to try every point's r-th neighbour at once, taken or not, so 1.0 was dropped and 9.0
+    took its pixel)."""
+    sp = torch.tensor([0.0, 0.7, 1.0, 0.5, 0.0, 0.0, 9.0, 5.0]).view(1, 1, 1, 8)
+    m = geometry.about_centre(torch.tensor([[[0.5, 0.0], [0.0, 1.0]]]), (1, 8))  # x -> 0.5 x + 2
+    out, _ = augundo.apply_matrix({"image": torch.zeros(1, 3, 1, 8), "sparse_depth": sp}, m)
+    assert out["sparse_depth"].flatten().tolist() == pytest.approx([0.0, 0.0, 0.7, 0.5, 1.0, 5.0, 9.0, 0.0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_collisions_match_a_one_point_at_a_time_reference(seed) -> None:
+    g = torch.Generator().manual_seed(seed)
+    h, w = 12, 17
+    density = [0.3, 0.6, 1.0][seed % 3]
+    sp = torch.where(torch.rand(2, 1, h, w, generator=g) < density, 1 + torch.randint(0, 40, (2, 1, h, w), generator=g) / 4, 0.0)
+    zoom = geometry.scaling(0.5 + 0.5 * torch.rand(2, generator=g), (h, w))
+    rot = geometry.rotation((torch.rand(2, generator=g) - 0.5) * 60, (h, w))
+    for m in (zoom, rot @ zoom):
+        out, _ = augundo.apply_matrix({"image": torch.zeros(2, 3, h, w), "sparse_depth": sp}, m)
+        assert torch.equal(out["sparse_depth"], sequential_reference(sp, m)), seed
+
+
 def test_zoom_out_cannot_keep_every_point_of_a_dense_map() -> None:
     """s < 1 packs more points than pixels: one point per pixel keeps at most ~s^2 of a full map."""
     dense = 5 + 50 * torch.rand(1, 1, H, W, generator=torch.Generator().manual_seed(0))

@@ -11,8 +11,10 @@ Per seed and augmentation setting (``--aug augundo`` = "all", ``--aug none``):
 4. every run's ``last.pt`` (the dense run's too) is evaluated on the held-out test sequence with
    ``python -m integrations.sc_depth eval`` (depth and KITTI odometry errors).
 
-It writes ``OUT/results.csv`` (one row per run) and a markdown table (``--table``, default
-``OUT/table.md``): abs_rel, rmse, a1, t_rel, r_rel as mean ± std over the seeds.
+It writes ``OUT/results.csv`` (one row per run), a markdown table (``--table``, default
+``OUT/table.md``): abs_rel, rmse, a1, t_rel, r_rel as mean ± std over the seeds, and a figure of the
+first setting's first seed (``--figure``, default ``OUT/pruning.png``): each pruned layer's sparsity per
+method, the ADMM gap over the steps and the pattern library (``integrations.sc_depth.plots.plot_pruning``).
 
 Every step is a subprocess (``--jobs`` at once, each with ``OMP_NUM_THREADS=--threads``); finished runs
 are skipped and partial ones resumed, so the script can be stopped and started again. With
@@ -232,6 +234,19 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figure_of(plan: dict, a: argparse.Namespace, path: Path) -> Path | None:
+    """``plot_pruning`` of the first setting's first seed (every method's sparsity per layer, ADMM gap and
+    pattern library), or None while none of its runs has been hard-pruned."""
+    from integrations.sc_depth.plots import plot_pruning
+
+    tag, seed = a.augs[0], a.seeds[0]
+    runs = {job.name.split("/", 1)[1]: job.run for job in plan[(tag, seed)]}
+    if not any((run / "sparsity.json").is_file() for run in runs.values()):
+        return None
+    return plot_pruning(path, runs, title=f"AugUndo {'on' if tag == 'all' else 'off'}, seed {seed}: dense "
+                        f"{a.dense_steps} steps, then {a.admm_steps} ADMM + {a.finetune_steps} fine-tuning steps")
+
+
 def seed_list(text: str) -> list[int]:
     """``--seeds 0,1,2``: distinct integers >= 0, at least one (argparse reports the message)."""
     try:
@@ -248,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default="data/world64", help="the synthetic world (python -m integrations.world)")
     p.add_argument("--out", default="runs/prune_study", help="runs, logs, results.csv, table.md")
     p.add_argument("--table", default=None, help="markdown table file (default: OUT/table.md)")
+    p.add_argument("--figure", default=None, help="the pruning figure of the first setting's first seed "
+                   "(default: OUT/pruning.png)")
     p.add_argument("--dense-root", default=None, help="dense runs already trained as DIR/<all|none>-s<seed>/")
     p.add_argument("--seeds", default="0,1,2", type=seed_list,
                    help="the seeds to run, a comma-separated list (ablate's --seeds is a count: 3 there is 0,1,2 here)")
@@ -311,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     print(text)
+    figure = figure_of(plan, a, Path(a.figure) if a.figure else out / "pruning.png")
+    if figure is not None:
+        print(f"wrote {figure}")
     print(f"wrote {out / 'results.csv'} and {path}" + (f"; FAILED: {', '.join(failed)}" if failed else "")
           + (f"; not finished at the time limit: {', '.join(stopped)}" if stopped else ""))
     return 1 if failed else 3 if stopped else 0

@@ -90,6 +90,21 @@ def test_table_has_mean_and_spread_over_seeds(tmp_path):
     assert "| Pattern pruned | on | 1 | 0.556 | 0.100 | 5.00 | 0.800 | 10.00 | n/a | 1/1 |" in one
 
 
+def test_the_figure_waits_for_a_hard_pruned_run_then_shows_the_first_seed(tmp_path):
+    from integrations.sc_depth.model.networks import DispResNet
+    from integrations.sc_depth.pruning import Pruner
+
+    study = load_example("prune_study")
+    a = _args(study, tmp_path)
+    plan = {(t, s): study.commands(a, t, s) for t in a.augs for s in a.seeds}
+    assert study.figure_of(plan, a, tmp_path / "f.png") is None  # nothing pruned yet
+    run = next(j.run for j in plan[("all", 0)] if j.name.endswith("/pattern"))
+    run.mkdir(parents=True)
+    Pruner({"depth": DispResNet(18)}, "pattern", out=run).hard_prune()
+    assert study.figure_of(plan, a, tmp_path / "f.png") == tmp_path / "f.png"
+    assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
+
+
 @pytest.mark.slow
 def test_tiny_study_runs_end_to_end(tiny_world, tmp_path):
     study = load_example("prune_study")
@@ -101,3 +116,4 @@ def test_tiny_study_runs_end_to_end(tiny_world, tmp_path):
     text = (out / "table.md").read_text()
     assert "Pattern pruned" in text and "SC-Depth (dense, continued)" in text
     assert len((out / "results.csv").read_text().splitlines()) == 4
+    assert (out / "pruning.png").is_file()

@@ -232,3 +232,39 @@ def test_shrunk_filter_net_gives_the_masked_nets_outputs(dtype, tol):
             assert torch.allclose(nets["pose"](x, y), small["pose"](x, y), atol=tol, rtol=tol)
     count = lambda n: sum(p.numel() for p in n.encoder.parameters())  # noqa: E731
     assert count(small["depth"]) < 0.5 * count(nets["depth"])
+
+
+@pytest.mark.parametrize("connectivity", [0.0, 0.25])
+def test_library_use_counts_every_kept_kernel_once(connectivity):
+    net = PoseResNet(18)
+    pruner = Pruner({"pose": net}, "pattern+connectivity" if connectivity else "pattern", patterns=4,
+                    connectivity=connectivity)
+    pruner.hard_prune()
+    report = pruner.report()
+    kernels = sum(ly.conv.weight[:, :, 0, 0].numel() for ly in pruner.layers)
+    removed = sum(entry["kernels_removed"] for entry in report["layers"].values())
+    assert len(report["library_use"]) == 4 and min(report["library_use"]) >= 0
+    assert sum(report["library_use"]) == kernels - removed
+    assert (removed > 0) == (connectivity > 0)
+
+
+def test_plot_pruning_draws_sparsity_gap_and_library(tmp_path):
+    import json
+
+    from integrations.sc_depth.plots import plot_pruning
+
+    runs = {}
+    for method in ("filter", "pattern"):
+        run = tmp_path / method
+        run.mkdir()
+        pruner = Pruner({"depth": DispResNet(18)}, method, out=run)
+        pruner.hard_prune()  # writes sparsity.json
+        (run / "log.csv").write_text("step,admm_gap,rho\n1,,\n2,0.5,0.01\n3,0.25,0.015\n4,,\n")
+        runs[method] = run
+    (tmp_path / "dense").mkdir()
+    runs["dense"] = tmp_path / "dense"  # no sparsity.json, no log: left out
+    out = plot_pruning(tmp_path / "fig" / "pruning.png", runs, title="t")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((runs["pattern"] / "sparsity.json").read_text())["library_use"]
+    with pytest.raises(ValueError, match="sparsity.json"):
+        plot_pruning(tmp_path / "x.png", {"dense": runs["dense"]})

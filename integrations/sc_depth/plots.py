@@ -1,4 +1,4 @@
-"""PNG plots for evaluation: trajectories (top view) and depth comparisons.
+"""PNG plots: trajectories (top view), depth comparisons, and what pruning did to a run's layers.
 
 Uses matplotlib's object API (``matplotlib.figure.Figure``, rendered by Agg on ``savefig``), never
 ``pyplot``: no global figure state, no backend switch, works headless.
@@ -6,15 +6,18 @@ Uses matplotlib's object API (``matplotlib.figure.Figure``, rendered by Agg on `
 
 from __future__ import annotations
 
+import csv
+import json
+import math
 from os import PathLike
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-__all__ = ["plot_trajectories", "plot_depth_comparison"]
+__all__ = ["plot_trajectories", "plot_depth_comparison", "plot_pruning"]
 
 
 def _positions(name: str, traj: np.ndarray) -> np.ndarray:
@@ -138,6 +141,94 @@ def plot_depth_comparison(
         ax.set_xticks([])
         ax.set_yticks([])
     fig.colorbar(mappable, ax=axes[1:, :].ravel().tolist(), label="depth (m)", shrink=0.9)
+    return _save(fig, path)
+
+
+def _short(layer: str) -> str:
+    """``depth.layer1.0.conv2`` -> ``d 1.0.2``: net, stage, block, conv."""
+    net, stage, block, conv = layer.split(".")
+    return f"{net[0]} {stage.removeprefix('layer')}.{block}.{conv.removeprefix('conv')}"
+
+
+def _admm_gaps(log: Path) -> tuple[list[int], list[float]]:
+    """The (step, admm_gap) pairs of a log.csv's ADMM steps (empty elsewhere)."""
+    steps, gaps = [], []
+    if log.is_file():
+        with log.open(newline="") as f:
+            for row in csv.DictReader(f):
+                try:
+                    gap = float(row.get("admm_gap") or "nan")
+                except ValueError:
+                    continue
+                if math.isfinite(gap):
+                    steps.append(int(row["step"]))
+                    gaps.append(gap)
+    return steps, gaps
+
+
+def plot_pruning(path: str | PathLike[str], runs: Mapping[str, str | PathLike[str]], title: str = "") -> Path:
+    """What pruning did in some runs: each pruned layer's sparsity, the ADMM gap over the steps, and
+    the pattern library with the share of kernels that keep each pattern.
+
+    Args:
+        path: output PNG file (parent folders are created).
+        runs: ``{label: run folder}``; each folder's ``sparsity.json`` and ``log.csv`` are read (a run
+            without ``sparsity.json``, a dense one, is left out of the first panel; one without ADMM
+            steps, of the second).
+        title: figure title.
+
+    Returns:
+        The written path. ValueError when no run has a ``sparsity.json``.
+    """
+    reports = {}
+    for label, run in runs.items():
+        f = Path(run) / "sparsity.json"
+        if f.is_file():
+            reports[label] = json.loads(f.read_text())
+    if not reports:
+        raise ValueError(f"plot_pruning: none of {', '.join(map(str, runs.values()))} has a sparsity.json")
+    patterns = next(((k, r) for k, r in reports.items() if r.get("library") and r.get("library_use")), None)
+    fig = Figure(figsize=(12, 6.5), dpi=100, layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=(1.15, 1.0))
+    left, right = bottom.subfigures(1, 2)
+    ax = top.add_subplot()
+    names = list(next(iter(reports.values()))["layers"])
+    for label, r in reports.items():
+        ys = [r["layers"].get(n, {}).get("sparsity", math.nan) for n in names]
+        ax.plot(range(len(names)), ys, "o-", ms=4, lw=1, label=f"{label} (total {r['total']['sparsity']:.3f})")
+    ax.set_xticks(range(len(names)), [_short(n) for n in names], rotation=90, fontsize=7)
+    ax.set_ylabel("sparsity (zeros / weights)")
+    ax.set_title("each pruned 3x3 convolution (d: depth, p: pose encoder; stage.block.conv)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax = left.add_subplot()
+    for label, run in runs.items():
+        steps, gaps = _admm_gaps(Path(run) / "log.csv")
+        if steps:
+            ax.semilogy(steps, gaps, "-", lw=1.2, label=label)
+    ax.set_xlabel("step")
+    ax.set_ylabel("||W - Z|| / ||W||")
+    ax.set_title("ADMM gap (log.csv's admm_gap)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.lines:
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no ADMM steps", ha="center", va="center", transform=ax.transAxes)
+    if patterns is not None:
+        label, r = patterns
+        lib, use = np.asarray(r["library"], dtype=float), np.asarray(r["library_use"], dtype=float)
+        cells = right.subplots(2, (len(lib) + 1) // 2, squeeze=False)
+        for i, cell in enumerate(cells.T.ravel()):
+            if i >= len(lib):
+                cell.set_axis_off()
+                continue
+            cell.imshow(lib[i], cmap="Greys", vmin=0, vmax=1)
+            cell.set_title(f"{100 * use[i] / max(use.sum(), 1):.1f}%", fontsize=8)
+            cell.set_xticks([])
+            cell.set_yticks([])
+        right.suptitle(f"{label}: the pattern library (black: kept)\nand the share of kernels that keep each", fontsize=10)
+    if title:
+        fig.suptitle(title, fontsize=11)
     return _save(fig, path)
 
 

@@ -207,9 +207,22 @@ class Pruner:
                 entry["kernels_removed"] = int((~kernels.any(1)).sum())
             layers[ly.name] = entry
             zeros, total = zeros + z, total + w.numel()
-        return {"method": self.method, "phase": self.phase, "layers": layers,
-                "total": {"zeros": zeros, "weights": total, "sparsity": zeros / total if total else 0.0},
-                "library": None if self.library is None else self.library.view(-1, 3, 3).int().tolist()}
+        out = {"method": self.method, "phase": self.phase, "layers": layers,
+               "total": {"zeros": zeros, "weights": total, "sparsity": zeros / total if total else 0.0},
+               "library": None if self.library is None else self.library.view(-1, 3, 3).int().tolist()}
+        if self.method.startswith("pattern") and self.masks and self.library is not None:
+            out["library_use"] = self.library_use()
+        return out
+
+    def library_use(self) -> list[int]:
+        """How many kernels of the pruned layers keep each library pattern (removed kernels count in none)."""
+        lib = self.library.to(torch.long).view(len(self.library), 9)
+        code = (lib * 2 ** torch.arange(9)).sum(1)
+        use = torch.zeros(len(lib), dtype=torch.long)
+        for mask in self.masks.values():
+            kernels = (mask.flatten(2).flatten(0, 1).to(torch.long).cpu() * 2 ** torch.arange(9)).sum(1)
+            use += (kernels[:, None] == code[None, :]).sum(0)
+        return use.tolist()
 
     def write_sparsity(self) -> None:
         if self.out is not None and self.writer:

@@ -58,7 +58,8 @@ def irregular_mask(w: Tensor, sparsity: float) -> Tensor:
 
 
 def filter_mask(w: Tensor, sparsity: float) -> Tensor:
-    """Whole output filters of smallest L2 norm, exactly ``round(sparsity * out)`` of them (Li et al., ICLR 2017)."""
+    """Whole output filters of smallest L2 norm, exactly ``round(sparsity * out)`` of them (Li et al., ICLR 2017),
+    but never all of them: a layer keeps at least one filter."""
     _check(w)
     n_prune = min(round(float(sparsity) * w.shape[0]), w.shape[0] - 1)  # a layer keeps at least one filter
     keep = _keep_largest(w.detach().flatten(1).pow(2).sum(1), n_prune)

@@ -612,15 +612,17 @@ def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
     rank = torch.iinfo(torch.int64).max - ((zl.to(torch.float32).view(torch.int32).to(torch.int64) << 32)
                                            | torch.arange(lost.numel(), device=out.device))
     best = torch.zeros(dump + 1, dtype=torch.int64, device=out.device)
-    remaining = torch.arange(lost.numel(), device=out.device)
-    while remaining.numel():
-        k = keys[remaining]
-        free = usable[remaining] & (out[k] == 0)  # (R,8)
+    # index_select / scatter with the dump slot instead of boolean indexing: no compaction but one per round
+    while keys.shape[0]:
+        free = usable & (out.index_select(0, keys.flatten()).view_as(keys) == 0)  # (R,8)
         has = free.any(1)
-        pick = k.gather(1, free.to(torch.uint8).argmax(1, keepdim=True)).squeeze(1)  # the nearest free one
-        asked = k[free]
-        best.scatter_reduce_(0, asked, rank[remaining, None].expand_as(k)[free], reduce="amax", include_self=True)
-        granted = has & (best[pick] == rank[remaining])
-        best[asked] = 0  # the buffer is zero again for the next round (only these entries were written)
-        out[pick[granted]] = zl[remaining[granted]]
-        remaining = remaining[has & ~granted]
+        pick = keys.gather(1, free.to(torch.uint8).argmax(1, keepdim=True)).squeeze(1)  # the nearest free one
+        asked = torch.where(free, keys, dump)
+        best.scatter_reduce_(0, asked.flatten(), rank[:, None].expand_as(keys).flatten(), reduce="amax",
+                             include_self=True)
+        granted = has & (best.index_select(0, pick) == rank)
+        out.scatter_(0, torch.where(granted, pick, dump), zl)
+        best.index_fill_(0, asked.flatten(), 0)  # zero again for the next round (only these were written)
+        left = (has & ~granted).nonzero().squeeze(1)
+        keys, usable, zl, rank = (t.index_select(0, left) for t in (keys, usable, zl, rank))
+    out[dump] = 0

@@ -227,6 +227,8 @@ def plot_pruning(path: str | PathLike[str], runs: Mapping[str, str | PathLike[st
             cell.set_xticks([])
             cell.set_yticks([])
         right.suptitle(f"{label}: the pattern library (black: kept)\nand the share of kernels that keep each", fontsize=10)
+    else:
+        right.text(0.5, 0.5, "no pattern run among these", ha="center", va="center", fontsize=9)
     if title:
         fig.suptitle(title, fontsize=11)
     return _save(fig, path)

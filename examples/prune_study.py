@@ -109,7 +109,7 @@ def commands(a: argparse.Namespace, tag: str, seed: int) -> list[Job]:
         run = out / method
         prune = ["--prune", "none"] if method == "dense-continued" else [
             "--prune", method, "--sparsity", str(a.sparsity), "--admm-steps", str(a.admm_steps),
-            "--finetune-steps", str(a.finetune_steps), "--rho", str(a.rho)]
+            "--finetune-steps", str(a.finetune_steps), "--rho", str(a.rho), "--admm-every", str(a.admm_every)]
         train = [py, "-m", "integrations.sc_depth", "train", *common, "--out", str(run), "--init", str(dense_run),
                  "--steps", str(extra), "--val-every", "0", "--checkpoint-every", str(a.checkpoint_every), *prune]
         jobs.append(Job(f"{tag}-s{seed}/{method}", train, evaluate + ["--checkpoint", str(run / "last.pt"),
@@ -216,7 +216,7 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
 
     lines = [f"Pruning study: train on {a.train_sequences} of {a.data}, test on the held-out test sequence; "
              f"{a.size}, batch {a.batch_size}, dense {a.dense_steps} steps, then {a.admm_steps} ADMM + "
-             f"{a.finetune_steps} fine-tuning steps (the continued control: {a.admm_steps + a.finetune_steps} dense "
+             f"{a.finetune_steps} fine-tuning steps (Z/U update every {a.admm_every or max(a.admm_steps // 8, 1)}; the continued control: {a.admm_steps + a.finetune_steps} dense "
              f"steps); sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
              f"mean ± std over seeds {a.seeds}.", "",
              "| model | AugUndo | seeds | sparsity | abs_rel | rmse | a1 | t_rel (%) | r_rel (°/100m) | trapped |",
@@ -280,6 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--finetune-steps", type=int, default=80)
     p.add_argument("--sparsity", type=float, default=0.556)
     p.add_argument("--rho", type=float, default=1e-2)
+    p.add_argument("--admm-every", type=int, default=0, metavar="N",
+                   help="Z/U update every N ADMM steps (train's --admm-every; 0: --admm-steps // 8). docs/pruning.md: "
+                        "at --lr 1e-4 the gap falls only with about 90 or more steps between updates")
     p.add_argument("--val-every", type=int, default=100, help="validation of the dense runs trained here")
     p.add_argument("--val-frames", type=int, default=32)
     p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of every run trained here every N steps")

@@ -6,7 +6,7 @@
 #
 # Scale: three seeds (the table needs a mean and a spread), AugUndo on and off; per setting an
 # 800-step dense run, then from it dense-continued / irregular / filter / pattern, each 200 ADMM +
-# 200 fine-tuning steps (14,400 training steps in all, batch 4), 4 jobs sharing the GPU, the dense
+# 200 fine-tuning steps (a Z/U update every 100; 14,400 training steps in all, batch 4), 4 jobs sharing the GPU, the dense
 # runs first. LIMIT (default 500 s) stops whatever is still running then and writes the table of
 # the finished runs (exit status 3; a rerun resumes the rest from their checkpoints), so the
 # script ends within about 10 minutes whatever the GPU's speed. Not yet run on a GPU (none in this
@@ -23,6 +23,7 @@ DATA=${DATA:-data/world128}
 DENSE=${DENSE:-800}
 ADMM=${ADMM:-200}
 FT=${FT:-200}
+ADMM_EVERY=${ADMM_EVERY:-100}  # Z/U updates 100 steps apart: at lr 1e-4 a shorter W-step leaves the gap rising (docs/pruning.md)
 SEEDS=${SEEDS:-0,1,2}
 SIZE=${SIZE:-128x416}
 FRAMES=${FRAMES:-150}
@@ -39,7 +40,7 @@ if [ ! -f "$DATA/world.json" ]; then  # the CPU study's world (data/world64 from
 fi
 status=0
 "$PY" examples/prune_study.py --data "$DATA" --out "$OUT" --device "$DEVICE" --size "$SIZE" --batch-size 4 \
-  --seeds "$SEEDS" --dense-steps "$DENSE" --admm-steps "$ADMM" --finetune-steps "$FT" \
+  --seeds "$SEEDS" --dense-steps "$DENSE" --admm-steps "$ADMM" --finetune-steps "$FT" --admm-every "$ADMM_EVERY" \
   --val-every "$VAL_EVERY" --checkpoint-every "$CKPT_EVERY" --jobs "$JOBS" --threads 2 --vo-lengths "$VO_LENGTHS" \
   --time-limit "$LIMIT" || status=$?
 if [ -n "$COPY_TO" ] && [ -f "$OUT/table.md" ]; then mkdir -p "$COPY_TO" && cp "$OUT/results.csv" "$OUT/table.md" "$COPY_TO/"; fi

@@ -353,6 +353,8 @@ def main(argv: list[str] | None = None) -> int:
     a.data_given = a.data is not None
     a.data = (a.data or a.out / "world").resolve()
     a.table = a.table or a.out / "table.md"
+    # each seed and method once: a repeated one would be run twice into one folder and counted twice
+    a.seeds, a.methods = tuple(dict.fromkeys(a.seeds)), list(dict.fromkeys(a.methods))
     unknown = [m for m in a.methods if m not in METHODS]
     if unknown:
         p.error(f"--methods: unknown {', '.join(unknown)}; choose from {', '.join(METHODS)}")

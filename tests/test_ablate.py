@@ -123,7 +123,7 @@ def test_finished_runs_trained_with_other_options_are_not_reused(done, tiny_worl
     argv[argv.index("--steps") + 1] = "2"
     assert ablate.main(argv) == 2
     err = capsys.readouterr().err
-    assert "trained with other options" in err and "steps 1 (now 2)" in err
+    assert "trained or evaluated with other options" in err and "steps 1 (now 2)" in err
 
 
 def test_plan_removes_repeats_and_collect_keeps_the_plan_order():
@@ -262,3 +262,61 @@ def test_a_log_with_a_damaged_value_is_named(tmp_path):
     log.write_text("step,loss,t_fwd,t_norm\n1,0.5,abc,0.01\n")
     with pytest.raises(ValueError, match=r"log\.csv: a t_fwd or t_norm value is not a number"):
         trapped(log)
+
+
+def test_a_resumed_run_counts_the_steps_its_log_ran_not_its_first_config(done, tiny_world, tmp_path, capsys):
+    """config.json is written when a run starts and kept by --resume (a review's case: started with
+    --steps 100, resumed to 300; a rerun with 300 was refused and one with 100 reused the run)."""
+    out = _copy_of(done, tmp_path)
+    for config in (out / "runs").glob("*/config.json"):
+        config.write_text(json.dumps({**json.loads(config.read_text()), "steps": 7}))  # the logs end at step 1
+    assert ablate.main(_argv(tiny_world, out)) == 0  # --steps 1, what the runs ran: nothing to train
+    argv = _argv(tiny_world, out)
+    argv[argv.index("--steps") + 1] = "7"
+    assert ablate.main(argv) == 2 and "steps 1 (now 7)" in capsys.readouterr().err
+
+
+def test_a_run_whose_metrics_were_deleted_is_pending_not_ok(done, tmp_path):
+    out = _copy_of(done, tmp_path)
+    (out / "runs" / "all-s0" / "eval" / "metrics.json").unlink()  # its result.json still says ok
+    assert json.loads((out / "runs" / "all-s0" / "result.json").read_text())["status"] == "ok"
+    ablate.collect(out)
+    row = next(r for r in _rows(out) if r["folder"] == "all-s0")
+    assert row["status"] == "pending"
+    line = next(t for t in (out / "table.md").read_text().splitlines() if t.startswith("| all |"))
+    assert " 1/2 |" in line
+
+
+@pytest.mark.parametrize("flag,value,needle", [("--align", "7dof", "align 'scale' (now '7dof')"),
+                                                ("--vo-lengths", "1,3", "vo_lengths [1, 2] (now [1, 3])")])
+def test_finished_runs_evaluated_with_other_eval_options_are_not_reused(done, tiny_world, flag, value, needle, capsys):
+    argv = _argv(tiny_world, done)
+    if flag in argv:
+        argv[argv.index(flag) + 1] = value
+    else:
+        argv += [flag, value]
+    assert ablate.main(argv) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_threads_set_the_thread_count_of_in_process_runs(done, tiny_world, tmp_path, monkeypatch):
+    import torch
+
+    out = _copy_of(done, tmp_path)
+    (out / "runs" / "all-s0" / "eval" / "metrics.json").unlink()  # one run to do
+    seen = []
+    monkeypatch.setattr(ablate, "run_job", lambda *a, **k: seen.append((torch.get_num_threads(), a[-1])) or
+                        {"status": "failed", "error": "stop", "seconds": 0})
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)  # not what --threads asks, whatever OMP_NUM_THREADS the test run has
+    try:
+        ablate.main(_argv(tiny_world, out, "--jobs", "1", "--threads", "1"))
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [(1, None)]  # in this process (threads None), with 1 thread
+
+
+def test_a_resize_spanning_one_is_left_out_as_rzd_and_rzu():
+    codes = ablate.preset_codes("void-completion")
+    assert "RZD" in codes and "RZU" in codes and not any("+" in c for c in codes)
+    assert ablate.parse_codes("RZD", "void-completion") == ["RZD"]  # was refused as not in the preset

@@ -100,3 +100,12 @@ def test_bad_worlds_and_lengths_are_one_line_before_any_training(tiny_world, tmp
     with pytest.raises(SystemExit) as e:
         ex.main(["--out", str(tmp_path / "o3"), "--frames", "2"])
     assert e.value.code == 2 and "--frames must be >= 3" in capsys.readouterr().err
+
+
+def test_repeated_seeds_and_methods_run_once(tmp_path, monkeypatch):
+    study = load_example("vo_baselines")
+    seen = {}
+    monkeypatch.setattr(study, "_study", lambda a: seen.update(seeds=a.seeds, methods=a.methods) or 0)
+    assert study.main(["--out", str(tmp_path), "--seeds", "0,0,1,2", "--methods",
+                       "scdepth-augundo,geometric,scdepth-augundo"]) == 0
+    assert seen == {"seeds": (0, 1, 2), "methods": ["scdepth-augundo", "geometric"]}

@@ -90,10 +90,11 @@ class Variant:
 
 
 def preset_codes(preset: str) -> list[str]:
-    """The paper codes of a preset, in its order, each once."""
+    """The paper codes of a preset, in its order, each once; a resize spanning 1 (``RZD+RZU``, one op)
+    gives its two codes, which ``--disable`` takes one at a time (RZD: only the factors >= 1 stay)."""
     import augundo
 
-    return list(dict.fromkeys(augundo.preset(preset).codes))
+    return list(dict.fromkeys(c for code in augundo.preset(preset).codes for c in code.split("+")))
 
 
 def parse_codes(text: str, preset: str) -> list[str]:
@@ -244,7 +245,8 @@ def read_run(folder: Path) -> dict | None:
     odometry = (metrics or {}).get("odometry", {})
     row.update({k: depth.get(k, math.nan) for k in DEPTH_KEYS})
     row.update({k: _mean_odometry(odometry, k) for k in ODOMETRY_KEYS})
-    row["status"] = "ok" if metrics is not None else result.get("status", "pending")
+    # no metrics.json: failed if the run says so, else pending (a result.json "ok" whose metrics were deleted reruns)
+    row["status"] = "ok" if metrics is not None else ("failed" if result.get("status") == "failed" else "pending")
     row["seconds"] = result.get("seconds", "")
     row["error"] = result.get("error") or ""
     return row
@@ -527,22 +529,41 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     if not config.is_file():
         return {}
     have = read_config(config)  # a finished run's damaged config: a ValueError naming it
+    # config.json is written when a run starts and kept by --resume: the steps it ran are its log's
+    have["steps"] = last_step(job.folder / "log.csv")
     want = train_options(train_argv(job, data, preset, train_opts)).__dict__
     # where the run lives, and the options a --resume may change that do not change what it computes
     ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})
     return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}
 
 
+def evaluated_differences(job: Job, args: argparse.Namespace) -> dict:
+    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``) in which a finished run's
+    ``metrics.json`` differs from this command's ({} when it records none of them: an older eval)."""
+    from ..world.layout import read_split
+
+    protocol = read_json(job.folder / "eval" / "metrics.json").get("protocol") or {}
+    want = {"align": args.align, "vo_lengths": [int(n) for n in args.vo_lengths.split(",")],
+            "sequences": [s.strip() for s in args.eval_sequences.split(",") if s.strip()] if args.eval_sequences
+            else read_split(args.data, "test", required=True)}
+    return {k: (protocol[k], v) for k, v in want.items() if k in protocol and protocol[k] != v}
+
+
 def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str]) -> int:
     from tqdm import tqdm
 
-    stale = [(j, d) for j in jobs if is_done(j.folder) and (d := planned_differences(j, args.data, args.preset, rest))]
+    stale = [(j, d) for j in jobs if is_done(j.folder) and (d := planned_differences(j, args.data, args.preset, rest)
+                                                             | evaluated_differences(j, args))]
     if stale:
         lines = [f"  {j.folder}: " + ", ".join(f"{k} {a!r} (now {b!r})" for k, (a, b) in d.items()) for j, d in stale[:10]]
-        print(f"error: {len(stale)} finished run(s) in {args.out} were trained with other options and would be "
-              "reused as they are:\n" + "\n".join(lines) + "\nchoose another --out (or delete those runs)",
+        print(f"error: {len(stale)} finished run(s) in {args.out} were trained or evaluated with other options and "
+              "would be reused as they are:\n" + "\n".join(lines) + "\nchoose another --out (or delete those runs)",
               file=sys.stderr)
         return 2
+    if args.jobs == 1 and args.threads:  # the runs train in this process: --threads is its thread count
+        import torch
+
+        torch.set_num_threads(args.threads)
     todo = [j for j in jobs if not is_done(j.folder)]
     threads = args.threads or os.cpu_count() or 1
     per_job = None if args.jobs == 1 else max(1, threads // args.jobs)

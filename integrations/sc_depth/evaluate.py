@@ -165,7 +165,8 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
             odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths, align)
     result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry,
               "tta": {"n": tta, "aug": tta_aug} if tta > 1 else None,
-              "protocol": {"align": align, "garg_crop": bool(garg_crop)}}
+              "protocol": {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
+                           "sequences": list(names)}}
     write_json(out / "metrics.json", result)  # atomic: a stopped eval leaves no half file
     return result
 

@@ -217,7 +217,8 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
     lines = [f"Pruning study: train on {a.train_sequences} of {a.data}, test on the held-out test sequence; "
              f"{a.size}, batch {a.batch_size}, dense {a.dense_steps} steps, then {a.admm_steps} ADMM + "
              f"{a.finetune_steps} fine-tuning steps (Z/U update every {a.admm_every or max(a.admm_steps // 8, 1)}; "
-             f"the continued control: {a.admm_steps + a.finetune_steps} dense steps); sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
+             f"the continued control: {a.admm_steps + a.finetune_steps} dense steps); "
+             f"sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
              f"mean ± std over seeds {a.seeds}.", "",
              "| model | AugUndo | seeds | sparsity | abs_rel | rmse | a1 | t_rel (%) | r_rel (°/100m) | trapped |",
              "|---|---|---|---|---|---|---|---|---|---|"]

@@ -122,3 +122,17 @@ def test_a_test_sequence_without_poses_warns_that_it_has_no_odometry(tiny_world,
     (data / seq / "poses.txt").unlink()
     assert cli(["eval", "--data", str(data), "--out", str(tmp_path / "e"), "--vo-lengths", "2"]) == 0
     assert f"{seq}: no poses.txt, so no odometry metrics" in capsys.readouterr().err
+
+
+def test_frames_narrowed_in_width_only_are_area_averaged():
+    """A --size that keeps the height but narrows the width shrinks the frame (a review: the geometric
+    VO chose the interpolation by the height alone, bilinear here, unlike the learned methods' frames)."""
+    import cv2
+    import numpy as np
+
+    from integrations.world.layout import resize_image
+
+    image = np.random.default_rng(0).integers(0, 256, (64, 224, 3), dtype=np.uint8)
+    assert np.array_equal(resize_image(image, (64, 112)), cv2.resize(image, (112, 64), interpolation=cv2.INTER_AREA))
+    assert np.array_equal(resize_image(image, (128, 448)), cv2.resize(image, (448, 128), interpolation=cv2.INTER_LINEAR))
+    assert resize_image(image, (64, 224)) is image

@@ -15,13 +15,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import cv2
-
 from ..args import DefaultsHelpFormatter, size_arg
 from ..odometry import align_list_arg, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
-from ..world.layout import check_frame_size, load_image, read_sequence, read_split, scale_intrinsics, stored_frame_size
+from ..world.layout import check_frame_size, load_image, read_sequence, read_split, resize_image, scale_intrinsics, stored_frame_size
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
 
 __all__ = ["evaluate", "main"]
@@ -31,10 +29,7 @@ def _frames(seq, size):
     for path in seq.frames:
         image = load_image(path)
         check_frame_size(seq, path, image)
-        if size is not None and image.shape[:2] != tuple(size):
-            shrink = size[0] < image.shape[0]
-            image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-        yield image
+        yield image if size is None else resize_image(image, size)  # as the learned methods' frames
 
 
 def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = None,

@@ -32,7 +32,7 @@ from torch.utils.data import Dataset
 from .. import args
 
 __all__ = ["IMAGE_SUFFIXES", "check_size", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
-           "scale_intrinsics", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames",
+           "scale_intrinsics", "resize_image", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames",
            "stored_frame_size", "check_frame_size"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -266,12 +266,18 @@ def scale_intrinsics(K: np.ndarray, source: tuple[int, int], target: tuple[int, 
     return out
 
 
+def resize_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(H0, W0, 3) uint8 at ``size`` (H, W): area averaging when either side shrinks, else bilinear."""
+    h, w = size
+    if image.shape[:2] == (h, w):
+        return image
+    shrink = h < image.shape[0] or w < image.shape[1]
+    return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
 def image_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     """(H0, W0, 3) uint8 -> (3, H, W) float32 in [0, 1] at ``size``."""
-    h, w = size
-    if image.shape[:2] != (h, w):
-        shrink = h < image.shape[0] or w < image.shape[1]
-        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    image = resize_image(image, size)
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)
 
 

@@ -153,3 +153,17 @@ def test_a_pose_that_is_not_a_rotation_is_named_by_its_line(tiny_world, tmp_path
     (seq / "poses.txt").write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match=r"poses\.txt is malformed: line 3's 3x3 block is not a rotation"):
         read_sequence(seq)
+
+
+def test_a_resized_depth_map_is_centred_like_the_image():
+    """Each resized depth pixel is the stored value nearest to its centre (a review: INTER_NEAREST took
+    floor(x k), about half an output pixel left of the image at 224 -> 96); zeros stay zeros."""
+    import numpy as np
+
+    cols = np.tile(np.arange(1, 225, dtype=np.float32), (64, 1))  # each pixel holds its column + 1
+    out = data.depth_tensor(cols, (64, 96))[0].numpy()
+    centre = (np.arange(96) + 0.5) * 224 / 96 - 0.5  # the source column at each output pixel's centre
+    assert np.abs(out[0] - 1 - centre).max() <= 0.5 + 1e-6
+    sparse = np.zeros((64, 224), np.float32)
+    sparse[::7, ::5] = 3.0
+    assert set(np.unique(data.depth_tensor(sparse, (32, 96)).numpy())) <= {0.0, 3.0}

@@ -282,9 +282,13 @@ def image_tensor(image: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
 
 
 def depth_tensor(depth: np.ndarray, size: tuple[int, int] | None) -> torch.Tensor:
-    """(H0, W0) float32 -> (1, H, W) float32, nearest-neighbour resized (``size`` None: as stored)."""
+    """(H0, W0) float32 -> (1, H, W) float32, nearest-neighbour resized (``size`` None: as stored).
+
+    Each output pixel takes the stored value at its centre, ``(x + 0.5) k - 0.5`` (OpenCV's
+    ``INTER_NEAREST_EXACT``), as the image's resize is centred; ``INTER_NEAREST`` takes ``floor(x k)``,
+    which put the depth about half an output pixel left of and above the image at 224 -> 96."""
     if size is not None and depth.shape != tuple(size):
-        depth = cv2.resize(depth, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+        depth = cv2.resize(depth, (size[1], size[0]), interpolation=cv2.INTER_NEAREST_EXACT)
     return torch.from_numpy(np.ascontiguousarray(depth))[None].float()
 
 

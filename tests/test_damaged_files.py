@@ -260,7 +260,10 @@ def test_metrics_json_says_how_it_was_measured(run, tmp_path, tiny_world):
 
     assert cli(["eval", "--data", str(tiny_world), "--checkpoint", str(run / "last.pt"), "--out", str(tmp_path / "e"),
                 "--vo-lengths", "2,4", "--align", "7dof"]) == 0
-    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["protocol"] == {"align": "7dof", "garg_crop": False}
+    from integrations.world.layout import read_split
+
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["protocol"] == {
+        "align": "7dof", "garg_crop": False, "vo_lengths": [2, 4], "sequences": read_split(tiny_world, "test")}
 
 
 def test_a_config_that_is_a_folder_is_one_line(tmp_path, capsys):

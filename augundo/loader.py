@@ -27,7 +27,17 @@ def _move(batch: dict, device: torch.device | None) -> dict:
     # non_blocking only towards an accelerator: a copy to the host must be complete before the
     # pipeline checks the values on the CPU
     fast = device.type != "cpu"
-    return {k: v.to(device, non_blocking=fast) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+    def move(v: object) -> object:  # nested lists, tuples and dicts too (default_collate makes them)
+        if isinstance(v, torch.Tensor):
+            return v.to(device, non_blocking=fast)
+        if isinstance(v, Mapping):
+            return {k: move(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return type(v)(move(x) for x in v) if not hasattr(v, "_fields") else type(v)(*(move(x) for x in v))
+        return v
+
+    return {k: move(v) for k, v in batch.items()}
 
 
 class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
@@ -64,15 +74,26 @@ class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
             raise TypeError(f"pipe must be an augundo.Pipeline, got {type(pipe).__name__}")
         if not isinstance(loader, Iterable) or isinstance(loader, (str, bytes, Mapping)):
             raise TypeError(f"loader must be an iterable of batches (a DataLoader, a list), got {type(loader).__name__}")
+        if keys is not None:
+            if isinstance(keys, (str, bytes)) or not isinstance(keys, Sequence):
+                raise TypeError(f"keys must be a sequence of names like ('image', 'sparse_depth'), got {keys!r}")
+            if not all(isinstance(k, str) for k in keys) or len(set(keys)) != len(keys):
+                raise ValueError(f"keys must be distinct strings, got {tuple(keys)!r}")
         self.loader, self.pipe, self.keys = loader, pipe, tuple(keys) if keys is not None else None
         try:
             self.device = torch.device(device) if device is not None else None
-        except (RuntimeError, TypeError) as e:
-            raise ValueError(f"device must be a torch device like 'cpu' or 'cuda:0', got {device!r} ({e})") from None
+            if self.device is not None:
+                torch.empty(0, device=self.device)  # a device this build or machine lacks fails here, not at batch 1
+        except (RuntimeError, TypeError, AssertionError) as e:
+            raise ValueError(f"device must be a torch device like 'cpu' or 'cuda:0' that this machine has, "
+                             f"got {device!r} ({e})") from None
         self.generator = make_generator(generator)  # one stream for the whole iteration
 
     def __len__(self) -> int:
         return len(self.loader)  # type: ignore[arg-type]
+
+    def __bool__(self) -> bool:  # truth without len(): a generator of batches has none
+        return True
 
     def __iter__(self) -> Iterator[tuple[dict, Record, dict]]:
         for raw in self.loader:

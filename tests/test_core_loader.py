@@ -129,3 +129,32 @@ def test_wrap_accepts_a_generator_object() -> None:
     a = [r.matrix for _, r, _ in augundo.wrap(loader, PIPE, generator=torch.Generator().manual_seed(3))]
     b = [r.matrix for _, r, _ in augundo.wrap(loader, PIPE, generator=3)]
     assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+def test_wrap_checks_keys_and_device_at_the_call() -> None:
+    """A review: keys="image" (five one-letter keys) and repeated keys failed, or silently dropped an
+    entry, at the first batch; a device this machine lacks raised an AssertionError there."""
+    data = [(torch.rand(2, 3, H, W), torch.zeros(2, 1, H, W))]
+    with pytest.raises(TypeError, match="keys"):
+        augundo.wrap(data, PIPE, keys="image")
+    with pytest.raises(ValueError, match="distinct"):
+        augundo.wrap(data, PIPE, keys=("image", "image"))
+    with pytest.raises(ValueError, match="distinct"):
+        augundo.wrap(data, PIPE, keys=("image", 1))
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device"):
+            augundo.wrap(data, PIPE, device="cuda")
+
+
+def test_wrap_moves_nested_tensors_and_is_true_without_len() -> None:
+    from collections import namedtuple
+
+    from augundo.loader import _move
+
+    Cam = namedtuple("Cam", "k name")
+    batch = {"image": torch.rand(1), "refs": [torch.rand(1), torch.rand(1)], "cam": {"K": torch.eye(3)},
+             "nt": Cam(torch.rand(1), "x"), "name": ["a"]}
+    moved = _move(batch, torch.device("meta"))
+    assert moved["refs"][1].is_meta and moved["cam"]["K"].is_meta and moved["nt"].k.is_meta
+    assert moved["nt"].name == "x" and moved["name"] == ["a"] and isinstance(moved["nt"], Cam)
+    assert bool(augundo.wrap(iter([]), PIPE))  # truth without a len()

@@ -581,3 +581,31 @@ def test_hand_written_parsers_show_defaults_as_the_options_tables_do():
     text = " ".join(p.format_help().split())
     assert "a switch (default: off)" in text and "a size (default: 64x224)" in text
     assert "which (default: every one)" in text and "(default: none)" not in text
+
+
+def test_coarse_scales_outside_the_view_never_reach_the_loss(tiny_world, tmp_path):
+    """augundo with --num-scales 4 (a review): the loss reads each coarse scale nearest-upsampled, so a
+    pixel valid at the finest scale could read a coarse pixel the undo marked invalid. Filling exactly
+    those coarse pixels with garbage must leave the loss as it is."""
+    import augundo
+    from integrations.sc_depth.modes import Predictions, Snippet, make_views
+    from integrations.sc_depth.options import TrainOptions
+    from integrations.sc_depth.trainer import Trainer
+
+    tn = Trainer(TrainOptions(data=str(tiny_world), out=str(tmp_path / "r"), size=(64, 96), batch_size=2, steps=2,
+                              checkpoint_every=100, val_every=0, min_valid=100, progress=False, max_frames=8,
+                              aug="augundo", num_scales=4))
+    tn.pipe = augundo.Pipeline([augundo.Translate(0.3, p=1.0), augundo.Rotate((-30.0, 30.0), p=1.0)])
+    views = make_views("augundo", Snippet.from_batch(next(iter(tn.data.epoch_from(0))), tn.device), tn.pipe,
+                       tn.aug_generator)
+    pred = tn.predict(views)
+    loss, _ = tn.compute_losses(views, pred)
+    g = torch.Generator().manual_seed(1)
+    target = [pred.depths[0][0]]
+    for d in pred.depths[0][1:]:
+        _, seen = views.record.undo(torch.ones_like(d))
+        assert not bool(seen.all())  # the case exists at this augmentation
+        target.append(torch.where(seen, d, 0.1 + 50 * torch.rand(d.shape, generator=g)))
+    garbage, _ = tn.compute_losses(views, Predictions([target, *pred.depths[1:]], pred.valids, pred.poses,
+                                                      pred.poses_inv))
+    assert torch.equal(loss, garbage)

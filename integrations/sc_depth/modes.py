@@ -61,7 +61,8 @@ class Views:
     def undo(self, depths: list[list[torch.Tensor]]) -> tuple[list[list[torch.Tensor]], list[torch.Tensor | None]]:
         """augundo: warp the augmented frames' depth scales back; returns (depths, validity per frame).
 
-        Frames the record does not cover (the refs with ``--augment-refs no``) pass through with
+        The validity is the finest scale's, ANDed with each coarser scale's nearest-upsampled one
+        (the loss reads the coarse scales upsampled the same way). Frames the record does not cover (the refs with ``--augment-refs no``) pass through with
         validity ``None`` (all valid).
 
         Args:
@@ -76,7 +77,12 @@ class Views:
         for s in range(len(depths[0])):
             out, v = self.record.undo(torch.cat([d[s] for d in depths]))
             undone_scales.append(out.chunk(n))
-            valid = v.chunk(n) if s == 0 else valid
+            if valid is not None and v.shape[-2:] != valid.shape[-2:]:
+                # the loss reads a coarse scale nearest-upsampled to the finest: a pixel is valid only
+                # where every scale it reads was seen (else a coarse pixel outside the view reaches it)
+                v = torch.nn.functional.interpolate(v.to(out.dtype), valid.shape[-2:], mode="nearest") > 0.5
+            valid = v if valid is None else valid & v
+        valid = valid.chunk(n)
         undone = [[undone_scales[s][f] for s in range(len(undone_scales))] for f in range(n)]
         return undone + rest, list(valid) + [None] * len(rest)
 

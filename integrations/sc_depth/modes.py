@@ -62,8 +62,8 @@ class Views:
         """augundo: warp the augmented frames' depth scales back; returns (depths, validity per frame).
 
         The validity is the finest scale's, ANDed with each coarser scale's nearest-upsampled one
-        (the loss reads the coarse scales upsampled the same way). Frames the record does not cover (the refs with ``--augment-refs no``) pass through with
-        validity ``None`` (all valid).
+        (the loss reads the coarse scales upsampled the same way). Frames the record does not cover
+        (the refs with ``--augment-refs no``) pass through with validity ``None`` (all valid).
 
         Args:
             depths: per frame (tgt first, then refs), the list of depth scales (B,1,h,w).

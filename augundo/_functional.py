@@ -577,7 +577,8 @@ def scatter_points(
     if collisions == "neighbour":
         lost = (inside & ~won).nonzero().squeeze(1)
         if lost.numel():
-            _place_displaced(out, lost, z, xd, yd, px, py, points.b, (h, w))
+            best.zero_()  # the z-buffer, zeroed, is the displaced points' rounds buffer (no second allocation)
+            _place_displaced(out, best, lost, z, key, xd, yd, px, py, points.b, (h, w))
     return out[:dump].view(b, c, h, w)
 
 
@@ -585,9 +586,10 @@ def scatter_points(
 _NEIGHBOURS = ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
 
 
-def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
+def _place_displaced(out, best, lost, z, key, xd, yd, px, py, sample, size) -> None:
     """Give each point that lost its pixel (``lost``: indices) the nearest free pixel of its 3x3
-    neighbourhood, in place in ``out``: the displaced points in order of depth, nearest first, each
+    neighbourhood, in place in ``out`` (``best``: a zeroed buffer the size of ``out``; ``key``: the
+    points' inverted depth keys of :func:`scatter_points`): the displaced points in order of depth, nearest first, each
     taking the free neighbour whose centre is nearest to its exact destination (equal depths: raster
     order); a point with no free neighbour left is dropped.
 
@@ -606,12 +608,7 @@ def _place_displaced(out, lost, z, xd, yd, px, py, sample, size) -> None:
     order = torch.argsort(dist, dim=1, stable=True)  # ties: raster order of the neighbourhood
     keys = (sample[lost, None] * (h * w) + cy * w + cx).masked_fill(~ok, dump).gather(1, order)  # nearest first
     usable = ok.gather(1, order)
-    zl = z[lost]
-    # a point's priority, ordered like its depth (positive floats order like their bits), ties by index;
-    # stored inverted so that the buffer starts at zero and "amin" becomes "amax" (as in scatter_points)
-    rank = torch.iinfo(torch.int64).max - ((zl.to(torch.float32).view(torch.int32).to(torch.int64) << 32)
-                                           | torch.arange(lost.numel(), device=out.device))
-    best = torch.zeros(dump + 1, dtype=torch.int64, device=out.device)
+    zl, rank = z[lost], key[lost]  # rank: the z-buffer's key, larger = nearer (ties: raster order)
     # index_select / scatter with the dump slot instead of boolean indexing: no compaction but one per round
     while keys.shape[0]:
         free = usable & (out.index_select(0, keys.flatten()).view_as(keys) == 0)  # (R,8)

@@ -33,8 +33,10 @@ def _move(batch: dict, device: torch.device | None) -> dict:
             return v.to(device, non_blocking=fast)
         if isinstance(v, Mapping):
             return {k: move(x) for k, x in v.items()}
+        if isinstance(v, tuple) and hasattr(v, "_fields"):  # a namedtuple takes its fields as arguments
+            return type(v)(*map(move, v))
         if isinstance(v, (list, tuple)):
-            return type(v)(move(x) for x in v) if not hasattr(v, "_fields") else type(v)(*(move(x) for x in v))
+            return type(v)(map(move, v))
         return v
 
     return {k: move(v) for k, v in batch.items()}

@@ -42,6 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, length_list_text  # noqa: E402
+from integrations.sc_depth.pruning import admm_interval  # noqa: E402
 from integrations.sc_depth.runfiles import last_step  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 
@@ -216,7 +217,7 @@ def table(rows: list[dict], a: argparse.Namespace) -> str:
 
     lines = [f"Pruning study: train on {a.train_sequences} of {a.data}, test on the held-out test sequence; "
              f"{a.size}, batch {a.batch_size}, dense {a.dense_steps} steps, then {a.admm_steps} ADMM + "
-             f"{a.finetune_steps} fine-tuning steps (Z/U update every {a.admm_every or max(a.admm_steps // 8, 1)}; "
+             f"{a.finetune_steps} fine-tuning steps (Z/U update every {admm_interval(a.admm_every, a.admm_steps)}; "
              f"the continued control: {a.admm_steps + a.finetune_steps} dense steps); "
              f"sparsity {a.sparsity} of the encoders' 3x3 convolutions; every network at its last.pt; "
              f"mean ± std over seeds {a.seeds}.", "",
@@ -245,7 +246,8 @@ def figure_of(plan: dict, a: argparse.Namespace, path: Path) -> Path | None:
     if not any((run / "sparsity.json").is_file() for run in runs.values()):
         return None
     return plot_pruning(path, runs, title=f"AugUndo {'on' if tag == 'all' else 'off'}, seed {seed}: dense "
-                        f"{a.dense_steps} steps, then {a.admm_steps} ADMM + {a.finetune_steps} fine-tuning steps")
+                        f"{a.dense_steps} steps, then {a.admm_steps} ADMM (Z/U update every "
+                        f"{admm_interval(a.admm_every, a.admm_steps)}) + {a.finetune_steps} fine-tuning steps")
 
 
 def seed_list(text: str) -> list[int]:

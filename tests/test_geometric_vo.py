@@ -124,7 +124,7 @@ def test_a_test_sequence_without_poses_warns_that_it_has_no_odometry(tiny_world,
     assert f"{seq}: no poses.txt, so no odometry metrics" in capsys.readouterr().err
 
 
-def test_frames_narrowed_in_width_only_are_area_averaged():
+def test_frames_narrowed_in_width_only_are_area_averaged(tiny_world):
     """A --size that keeps the height but narrows the width shrinks the frame (a review: the geometric
     VO chose the interpolation by the height alone, bilinear here, unlike the learned methods' frames)."""
     import cv2
@@ -133,6 +133,14 @@ def test_frames_narrowed_in_width_only_are_area_averaged():
     from integrations.world.layout import resize_image
 
     image = np.random.default_rng(0).integers(0, 256, (64, 224, 3), dtype=np.uint8)
-    assert np.array_equal(resize_image(image, (64, 112)), cv2.resize(image, (112, 64), interpolation=cv2.INTER_AREA))
+    assert np.array_equal(resize_image(image, (64, 96)), cv2.resize(image, (96, 64), interpolation=cv2.INTER_AREA))
     assert np.array_equal(resize_image(image, (128, 448)), cv2.resize(image, (448, 128), interpolation=cv2.INTER_LINEAR))
     assert resize_image(image, (64, 224)) is image
+    # the geometric VO's own frames (the code the review found) go through it
+    from integrations.geometric_vo.evaluate import _frames
+    from integrations.world.layout import load_image, read_sequence
+
+    seq = read_sequence(tiny_world / "seq_00")
+    h = load_image(seq.frames[0]).shape[0]
+    first = next(_frames(seq, (h, 96)))  # not an exact half, where bilinear and area agree
+    assert np.array_equal(first, cv2.resize(load_image(seq.frames[0]), (96, h), interpolation=cv2.INTER_AREA))

@@ -263,6 +263,10 @@ def test_plot_pruning_draws_sparsity_gap_and_library(tmp_path):
         runs[method] = run
     (tmp_path / "dense").mkdir()
     runs["dense"] = tmp_path / "dense"  # no sparsity.json, no log: left out
+    from integrations.sc_depth.plots import _admm_gaps
+
+    assert _admm_gaps(runs["filter"] / "log.csv") == ([2, 3], [0.5, 0.25])  # the gap panel's points: ADMM rows only
+    assert _admm_gaps(runs["dense"] / "log.csv") == ([], [])
     out = plot_pruning(tmp_path / "fig" / "pruning.png", runs, title="t")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((runs["pattern"] / "sparsity.json").read_text())["library_use"]

@@ -537,23 +537,29 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}
 
 
-def evaluated_differences(job: Job, args: argparse.Namespace) -> dict:
-    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``) in which a finished run's
-    ``metrics.json`` differs from this command's ({} when it records none of them: an older eval)."""
+def eval_protocol(args: argparse.Namespace) -> dict:
+    """What this command's evals would record in ``metrics.json``'s ``protocol`` for its eval options."""
     from ..world.layout import read_split
 
-    protocol = read_json(job.folder / "eval" / "metrics.json").get("protocol") or {}
-    want = {"align": args.align, "vo_lengths": [int(n) for n in args.vo_lengths.split(",")],
+    return {"align": args.align, "vo_lengths": [int(n) for n in args.vo_lengths.split(",")],
             "sequences": [s.strip() for s in args.eval_sequences.split(",") if s.strip()] if args.eval_sequences
             else read_split(args.data, "test", required=True)}
+
+
+def evaluated_differences(job: Job, want: dict) -> dict:
+    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``; ``want``: :func:`eval_protocol`)
+    in which a finished run's ``metrics.json`` differs ({} when it records none of them: an older eval)."""
+    protocol = read_json(job.folder / "eval" / "metrics.json").get("protocol") or {}
     return {k: (protocol[k], v) for k, v in want.items() if k in protocol and protocol[k] != v}
 
 
 def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str]) -> int:
     from tqdm import tqdm
 
-    stale = [(j, d) for j in jobs if is_done(j.folder) and (d := planned_differences(j, args.data, args.preset, rest)
-                                                             | evaluated_differences(j, args))]
+    done = [j for j in jobs if is_done(j.folder)]
+    protocol = eval_protocol(args) if done else {}
+    stale = [(j, d) for j in done if (d := planned_differences(j, args.data, args.preset, rest)
+                                      | evaluated_differences(j, protocol))]
     if stale:
         lines = [f"  {j.folder}: " + ", ".join(f"{k} {a!r} (now {b!r})" for k, (a, b) in d.items()) for j, d in stale[:10]]
         print(f"error: {len(stale)} finished run(s) in {args.out} were trained or evaluated with other options and "
@@ -564,7 +570,7 @@ def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_op
         import torch
 
         torch.set_num_threads(args.threads)
-    todo = [j for j in jobs if not is_done(j.folder)]
+    todo = [j for j in jobs if j not in done]
     threads = args.threads or os.cpu_count() or 1
     per_job = None if args.jobs == 1 else max(1, threads // args.jobs)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="ablate", unit="run", dynamic_ncols=True)

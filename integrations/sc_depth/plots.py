@@ -6,7 +6,6 @@ Uses matplotlib's object API (``matplotlib.figure.Figure``, rendered by Agg on `
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from os import PathLike
@@ -16,6 +15,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+
+from .runfiles import read_log
 
 __all__ = ["plot_trajectories", "plot_depth_comparison", "plot_pruning"]
 
@@ -151,19 +152,9 @@ def _short(layer: str) -> str:
 
 
 def _admm_gaps(log: Path) -> tuple[list[int], list[float]]:
-    """The (step, admm_gap) pairs of a log.csv's ADMM steps (empty elsewhere)."""
-    steps, gaps = [], []
-    if log.is_file():
-        with log.open(newline="") as f:
-            for row in csv.DictReader(f):
-                try:
-                    gap = float(row.get("admm_gap") or "nan")
-                except ValueError:
-                    continue
-                if math.isfinite(gap):
-                    steps.append(int(row["step"]))
-                    gaps.append(gap)
-    return steps, gaps
+    """The (step, admm_gap) pairs of a log.csv's ADMM steps (the column is empty elsewhere)."""
+    rows = [r for r in read_log(log) or [] if r.get("admm_gap")]
+    return [int(r["step"]) for r in rows], [float(r["admm_gap"]) for r in rows]
 
 
 def plot_pruning(path: str | PathLike[str], runs: Mapping[str, str | PathLike[str]], title: str = "") -> Path:

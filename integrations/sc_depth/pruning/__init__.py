@@ -13,11 +13,11 @@ from pathlib import Path
 
 from torch import nn
 
-from .admm import PHASES, Pruner
+from .admm import PHASES, Pruner, admm_interval
 from .layers import NETS, prunable_layers
 from .projections import METHODS, filter_mask, irregular_mask, pattern_library, pattern_mask, pattern_ok
 
-__all__ = ["METHODS", "NETS", "PHASES", "Pruner", "build_pruner", "check_prune_options", "prunable_layers",
+__all__ = ["METHODS", "NETS", "PHASES", "Pruner", "admm_interval", "build_pruner", "check_prune_options", "prunable_layers",
            "irregular_mask", "filter_mask", "pattern_library", "pattern_mask", "pattern_ok"]
 
 

@@ -33,9 +33,14 @@ from torch import Tensor, nn
 from .layers import PrunedLayer, prunable_layers
 from .projections import METHODS, pattern_library, project_mask
 
-__all__ = ["Pruner", "PHASES", "layer_tensors"]
+__all__ = ["Pruner", "PHASES", "layer_tensors", "admm_interval"]
 
 PHASES = ("dense", "admm", "finetune")
+
+
+def admm_interval(admm_every: int, admm_steps: int) -> int:
+    """Steps between Z/U updates: ``--admm-every``, or for 0 ``--admm-steps // 8`` (at least 1)."""
+    return admm_every or max(1, admm_steps // 8)
 
 
 class Pruner:
@@ -66,7 +71,7 @@ class Pruner:
         self.rho0, self.rho_growth = rho, rho_growth
         self.steps = steps
         self.admm_start, self.finetune_start = steps - admm_steps - finetune_steps, steps - finetune_steps
-        self.every = admm_every or max(1, admm_steps // 8)
+        self.every = admm_interval(admm_every, admm_steps)
         self.layers: list[PrunedLayer] = prunable_layers(nets) if method != "none" else []
         self.optimizer, self.out, self.writer = optimizer, out, writer
         self.phase, self.rho, self.gap = "dense", rho, math.nan

@@ -31,7 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from .layers import PrunedLayer, prunable_layers
-from .projections import METHODS, pattern_library, project_mask
+from .projections import METHODS, pattern_codes, pattern_library, project_mask
 
 __all__ = ["Pruner", "PHASES", "layer_tensors", "admm_interval"]
 
@@ -221,11 +221,10 @@ class Pruner:
 
     def library_use(self) -> list[int]:
         """How many kernels of the pruned layers keep each library pattern (removed kernels count in none)."""
-        lib = self.library.to(torch.long).view(len(self.library), 9)
-        code = (lib * 2 ** torch.arange(9)).sum(1)
-        use = torch.zeros(len(lib), dtype=torch.long)
+        code = pattern_codes(self.library.view(-1, 9).cpu())
+        use = torch.zeros(len(code), dtype=torch.long)
         for mask in self.masks.values():
-            kernels = (mask.flatten(2).flatten(0, 1).to(torch.long).cpu() * 2 ** torch.arange(9)).sum(1)
+            kernels = pattern_codes(mask.cpu()).flatten()  # (out, in) codes
             use += (kernels[:, None] == code[None, :]).sum(0)
         return use.tolist()
 

@@ -21,7 +21,7 @@ import itertools
 import torch
 from torch import Tensor
 
-__all__ = ["METHODS", "CENTRE", "irregular_mask", "filter_mask", "all_patterns", "pattern_library",
+__all__ = ["METHODS", "CENTRE", "irregular_mask", "filter_mask", "all_patterns", "pattern_codes", "pattern_library",
            "pattern_mask", "project_mask", "pattern_ok"]
 
 METHODS = ("none", "irregular", "filter", "pattern", "pattern+connectivity")
@@ -77,6 +77,13 @@ def all_patterns() -> Tensor:
     return torch.stack(rows)
 
 
+def pattern_codes(patterns: Tensor) -> Tensor:
+    """Each (..., 9) or (..., 3, 3) bool pattern as one integer, bit ``i`` for entry ``i`` (0..511)."""
+    if patterns.shape[-2:] == (3, 3):
+        patterns = patterns.flatten(-2)
+    return (patterns.long() * 2 ** torch.arange(9, device=patterns.device)).sum(-1)
+
+
 def pattern_library(weights: list[Tensor], k: int) -> Tensor:
     """PatDNN's library: per kernel the centre + its 3 largest other |w|; the ``k`` most frequent patterns.
 
@@ -90,7 +97,7 @@ def pattern_library(weights: list[Tensor], k: int) -> Tensor:
         raise ValueError(f"the pattern library holds 1..56 patterns (C(8,3) with the centre), got {k}")
     cands = all_patterns()
     bit = 2 ** torch.arange(9)
-    code = (cands.long() * bit).sum(1)  # a pattern as a 9-bit integer
+    code = pattern_codes(cands)
     histogram = torch.zeros(512, dtype=torch.long)
     for w in weights:
         _check(w, three=True)

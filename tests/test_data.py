@@ -167,3 +167,22 @@ def test_a_resized_depth_map_is_centred_like_the_image():
     sparse = np.zeros((64, 224), np.float32)
     sparse[::7, ::5] = 3.0
     assert set(np.unique(data.depth_tensor(sparse, (32, 96)).numpy())) <= {0.0, 3.0}
+
+
+def test_unpadded_frame_numbers_are_read_in_number_order(tmp_path: Path) -> None:
+    """0.jpg ... 11.jpg: as text 10 and 11 would come after 1 (and the numbering check raised a bare
+    StopIteration); a number given twice (000003.jpg beside 000003.png) is named."""
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    np.savetxt(scene / "cam.txt", KITTI_K)
+    for k in range(12):
+        cv2.imwrite(str(scene / f"{k}.png"), np.full((8, 8, 3), k, np.uint8))
+    seq = data.read_sequence(scene)
+    assert [p.name for p in seq.frames] == [f"{k}.png" for k in range(12)]
+    (scene / "3.jpg").write_bytes((scene / "3.png").read_bytes())
+    with pytest.raises(ValueError, match=r"3\.jpg and 3\.png are both frame 3"):
+        data.read_sequence(scene)
+    (scene / "3.jpg").unlink()
+    (scene / "7.png").unlink()
+    with pytest.raises(ValueError, match=r"frame 7\.png is missing"):
+        data.read_sequence(scene)

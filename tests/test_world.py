@@ -185,6 +185,18 @@ def test_moving_cars_are_in_the_depth_and_break_the_static_assumption() -> None:
     assert err[moving].mean() > 2 * np.median(err[static])
 
 
+def test_cars_of_one_lane_never_drive_through_each_other() -> None:
+    """With 3 or more moving cars, a lane holds several: their speeds were drawn independently, so a
+    car could catch up the one ahead (4 cars, 120 frames: 93 of 200 seeds before)."""
+    t = np.arange(300)
+    for seed in range(100):
+        cars = world_scene.moving_cars(np.random.default_rng(seed), 6)
+        for a, b in zip(cars, cars[2:]):  # the previous car of b's lane is a
+            assert a.lane == b.lane
+            gap = (b.s0 + b.speed * t) - (a.s0 + a.speed * t)
+            assert gap.min() > 10.0 - 1e-9, (seed, a, b)
+
+
 # --------------------------------------------------------------------------- bad input
 
 
@@ -219,6 +231,9 @@ def test_existing_non_empty_out_is_refused(tmp_path: Path, capsys) -> None:
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     with pytest.raises(ValueError, match="not an empty folder"):
         world.render_world(out, sequences=1, frames=3, size=SMALL)
+    with pytest.raises(ValueError, match=r"whole pixels, got \(128.9, 416\)"):  # was truncated to 128
+        world.render_world(tmp_path / "new", sequences=1, frames=3, size=(128.9, 416))
+    assert not (tmp_path / "new").exists()
 
 
 def test_failure_mid_render_leaves_nothing(tmp_path: Path, monkeypatch) -> None:

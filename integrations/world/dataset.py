@@ -185,6 +185,8 @@ def render_world(out: str | Path, sequences: int = 4, frames: int = 120, size: t
     from tqdm import tqdm
 
     out = Path(out)
+    if len(size) != 2 or any(int(v) != v for v in size):
+        raise ValueError(f"size must be (height, width) in whole pixels, got {tuple(size)!r}")
     size = (int(size[0]), int(size[1]))
     _check_args(out, sequences, frames, size, seed, moving_objects)
     names = [f"seq_{i:02d}" for i in range(sequences)]

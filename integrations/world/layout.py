@@ -4,7 +4,7 @@ The layout (SC-SfMLearner-Release ``data/prepare_train_data.py``; :mod:`integrat
 writes the same)::
 
     root/train.txt, val.txt[, test.txt]   scene folder names, one a line
-    root/<scene>/*.jpg (or .png)          frames, sorted by name
+    root/<scene>/*.jpg (or .png)          frames, by number when all are numbered (0.jpg, 1.jpg, ... or 000000.jpg), else by name
     root/<scene>/cam.txt                  3x3 intrinsics at the stored frame size
     root/<scene>/<frame>.npy              optional depth beside each frame (float32 metres, 0 = none)
     root/<scene>/poses.txt                optional, KITTI odometry: 12 numbers a line, 3x4 camera-to-world
@@ -144,17 +144,25 @@ def _read_poses(path: Path, n: int) -> np.ndarray:
     return poses
 
 
-def _check_numbering(folder: Path, frames: list[Path]) -> None:
-    """Frames named by number (000000.jpg, ...) must not skip one: name the first missing frame."""
+def _frame_order(folder: Path, frames: list[Path]) -> list[Path]:
+    """The frames in sequence order. Frames named by number (000000.jpg, or 0.jpg ... 11.jpg unpadded)
+    are ordered by their number and must not skip or repeat one (ValueError naming the frame);
+    other names are ordered as text."""
+    frames = sorted(frames)
     if not all(f.stem.isdigit() for f in frames):
-        return
+        return frames
+    frames = sorted(frames, key=lambda f: (int(f.stem), f.name))
     numbers = [int(f.stem) for f in frames]
-    expected = range(numbers[0], numbers[0] + len(numbers))
-    if numbers != list(expected):
-        missing = next(i for i in range(numbers[0], numbers[-1] + 1) if i not in set(numbers))
+    for a, b in zip(frames, frames[1:]):
+        if int(a.stem) == int(b.stem):
+            raise ValueError(f"{folder}: {a.name} and {b.name} are both frame {int(a.stem)}; keep one of them")
+    if numbers[-1] - numbers[0] + 1 != len(numbers):
+        present = set(numbers)
+        missing = next(i for i in range(numbers[0], numbers[-1] + 1) if i not in present)
         width = len(frames[0].stem)
         raise ValueError(f"{folder}: frame {missing:0{width}d}{frames[0].suffix} is missing from the sequence "
                          f"(frames {frames[0].stem} to {frames[-1].stem}, {len(frames)} present)")
+    return frames
 
 
 def read_sequence(folder: str | Path) -> Sequence:
@@ -168,10 +176,10 @@ def read_sequence(folder: str | Path) -> Sequence:
     if not folder.is_dir():
         raise FileNotFoundError(f"scene folder {folder} not found")
     K = _read_intrinsics(folder / "cam.txt")
-    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    frames = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
     if len(frames) < 3:
         raise ValueError(f"scene folder {folder} has {len(frames)} frames (.jpg/.png); at least 3 are needed")
-    _check_numbering(folder, frames)
+    frames = _frame_order(folder, frames)
     pose_file = folder / "poses.txt"
     poses = _read_poses(pose_file, len(frames)) if pose_file.is_file() else None
     depth = [f.with_suffix(".npy") for f in frames]

@@ -296,14 +296,20 @@ class MovingCar:
 
 
 def moving_cars(rng: np.random.Generator, count: int) -> list[MovingCar]:
-    """Alternately a car ahead in the camera's lane, pulling away, and an oncoming car."""
-    cars = []
+    """Alternately a car ahead in the camera's lane, pulling away, and an oncoming car.
+
+    A later car in a lane starts at least 10 m beyond the one before it (farther along the road),
+    and its speed along the road is not lower, so no two cars of a lane drive through each other
+    (a car is at most 4.8 m long)."""
+    cars: list[MovingCar] = []
     for i in range(count):
         seed = int(rng.integers(2**31))
         if i % 2 == 0:
             s0, speed, lane = rng.uniform(11.0, 22.0) + 16.0 * (i // 2), rng.uniform(1.25, 1.55), CAMERA_LANE
         else:
             s0, speed, lane = rng.uniform(35.0, 90.0) + 30.0 * (i // 2), -rng.uniform(0.8, 1.4), -CAMERA_LANE
+        if i >= 2:  # the lane's previous car is cars[i - 2]
+            s0, speed = max(s0, cars[i - 2].s0 + 10.0), max(speed, cars[i - 2].speed)
         cars.append(MovingCar(float(s0), float(speed), lane, seed))
     return cars
 

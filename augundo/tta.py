@@ -17,6 +17,7 @@ import torch
 
 from ._checks import check_batch
 from .pipeline import Pipeline, make_generator
+from .record import size_matches
 from .transforms import is_integer
 
 _MERGES = ("mean", "median")
@@ -38,23 +39,44 @@ class TTAResult(NamedTuple):
     spread: torch.Tensor
 
 
-def _repeat(batch: Mapping, b: int, n: int) -> dict:
-    """Each (B, ...) tensor of the batch stacked ``n`` times along the batch (copy-major)."""
-    return {k: v.repeat(n, *([1] * (v.ndim - 1))) if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b else v
-            for k, v in batch.items()}
+def _repeat(batch: Mapping, b: int, n: int) -> tuple[dict, list[str]]:
+    """Each per-sample tensor of the batch (first dimension B) stacked ``n`` times along the batch
+    (copy-major), and the keys stacked; other values pass as they are."""
+    keys = [k for k, v in batch.items() if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b]
+    return {k: v.repeat(n, *([1] * (v.ndim - 1))) if k in keys else v for k, v in batch.items()}, keys
 
 
-def _chunks(batch: Mapping, out: Mapping, b: int, n: int, chunk: int):
+def _chunks(batch: Mapping, out: Mapping, keys: list[str], b: int, n: int, chunk: int):
     """The model inputs of copies [i, i + chunk): copy 0 is ``batch``, the others come from ``out``
-    (views of it; only a chunk that holds copy 0 and others is concatenated)."""
-    keys = [k for k, v in out.items() if isinstance(v, torch.Tensor) and v.ndim and v.shape[0] == b * (n - 1)]
+    (views of it; only a chunk that holds copy 0 and others is concatenated). Only the ``keys``
+    that :func:`_repeat` stacked are sliced; every other value goes to each call whole."""
     for i in range(0, n, chunk):
         j = min(n, i + chunk)
         part = dict(out)
         for k in keys:
             rest = out[k][max(i - 1, 0) * b:(j - 1) * b]
             part[k] = (torch.cat([batch[k], rest]) if rest.shape[0] else batch[k]) if i == 0 else rest
-        yield part
+        yield j - i, part
+
+
+def _check_pred(pred: object, copies: int, b: int, size: tuple[int, int], first: torch.Tensor | None) -> torch.Tensor:
+    """One ``predict`` call's output: a floating (copies*B, C, h, w) tensor at a size the undo
+    accepts, like the first call's in C, h, w, dtype and device."""
+    if not isinstance(pred, torch.Tensor) or not pred.is_floating_point():
+        raise TypeError("predict must return a floating-point torch.Tensor, got "
+                        + (f"a tensor of {pred.dtype}" if isinstance(pred, torch.Tensor) else type(pred).__name__))
+    if pred.ndim != 4 or pred.shape[0] != copies * b:
+        raise ValueError(f"predict must return (B',C,h,w) with B' = {copies} copies x B = {b}, got shape "
+                         f"{tuple(pred.shape)}")
+    h, w = pred.shape[-2:]
+    if not size_matches(h, w, *size):
+        raise ValueError(f"predict returned {h}x{w} maps for {size[0]}x{size[1]} images: the undo needs them "
+                         "proportional, or each side within 1 of H/k and W/k for one integer factor k")
+    if first is not None and (pred.shape[1:] != first.shape[1:] or pred.dtype != first.dtype
+                              or pred.device != first.device):
+        raise ValueError(f"predict returned {tuple(pred.shape[1:])} {pred.dtype} on {pred.device} for one call and "
+                         f"{tuple(first.shape[1:])} {first.dtype} on {first.device} for the first")
+    return pred
 
 
 def tta(
@@ -108,33 +130,36 @@ def tta(
         chunk = 1 if batch["image"].device.type == "cpu" else n
     if not is_integer(chunk) or chunk < 1:
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    size = tuple(batch["image"].shape[-2:])
     if n == 1:
-        pred = predict(dict(batch))
-        if not isinstance(pred, torch.Tensor) or pred.ndim != 4 or pred.shape[0] != b:
-            raise ValueError(f"predict must return (B,C,h,w) with B = {b}, got {getattr(pred, 'shape', pred)!r}")
+        pred = _check_pred(predict(dict(batch)), 1, b, size, None)
         ones = torch.ones(b, 1, *pred.shape[-2:], dtype=torch.int64, device=pred.device)
         return TTAResult(pred, ones, torch.zeros_like(pred))
-    out, record = pipe(_repeat(batch, b, n - 1), generator=make_generator(generator))
-    preds = torch.cat([predict(part) for part in _chunks(batch, out, b, n, int(chunk))])
-    if preds.ndim != 4 or preds.shape[0] != n * b:
-        raise ValueError(f"predict must return (B',C,h,w) with B' = {b} per copy, got {tuple(preds.shape)} "
-                         f"for {n} copies")
-    undone, valid = record.undo(preds[b:])
-    stack = torch.cat([preds[:b], undone]).unflatten(0, (n, b))  # (n,B,C,h,w)
+    repeated, keys = _repeat(batch, b, n - 1)
+    out, record = pipe(repeated, generator=make_generator(generator))
+    preds: list[torch.Tensor] = []
+    for copies, part in _chunks(batch, out, keys, b, n, int(chunk)):
+        preds.append(_check_pred(predict(part), copies, b, size, preds[0] if preds else None))
+    pred = torch.cat(preds)
+    undone, valid = record.undo(pred[b:])
+    stack = torch.cat([pred[:b], undone]).unflatten(0, (n, b))  # (n,B,C,h,w)
     seen = torch.cat([torch.ones_like(valid[:b]), valid]).unflatten(0, (n, b))  # (n,B,1,h,w)
     return _merge(stack, seen, merge)
 
 
 def _merge(stack: torch.Tensor, seen: torch.Tensor, merge: str) -> TTAResult:
+    """Per pixel over the copies that saw it. An unseen copy's value (the undo's edge fill, which
+    may be inf or NaN) is left out by selection, not by a zero weight (0 * inf is NaN); float16 and
+    bfloat16 are merged in float32 (their squared differences overflow) and returned in their dtype."""
     count = seen.sum(0)
+    x = stack.to(torch.promote_types(stack.dtype, torch.float32))
     if merge == "mean":
-        w = seen.to(stack.dtype)
-        mean = (stack * w).sum(0) / count
-        spread = (((stack - mean) ** 2 * w).sum(0) / count).sqrt()
-        return TTAResult(mean, count, spread)
-    med = _masked_median(stack, seen, count)
-    mad = _masked_median((stack - med).abs(), seen, count)
-    return TTAResult(med, count, mad)
+        mean = torch.where(seen, x, 0.0).sum(0) / count
+        spread = (torch.where(seen, (x - mean) ** 2, 0.0).sum(0) / count).sqrt()
+    else:
+        mean = _masked_median(x, seen, count)
+        spread = _masked_median((x - mean).abs(), seen, count)
+    return TTAResult(mean.to(stack.dtype), count, spread.to(stack.dtype))
 
 
 def _masked_median(stack: torch.Tensor, seen: torch.Tensor, count: torch.Tensor) -> torch.Tensor:

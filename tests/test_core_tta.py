@@ -92,3 +92,53 @@ def test_tta_median_of_an_even_count_is_the_middle_mean() -> None:
     outputs = iter([torch.full((1, 1, 32, 64), 2.0), torch.full((1, 1, 32, 64), 6.0)])
     res = augundo.tta(lambda b: next(outputs), batch, pipe, n=2, merge="median", generator=0)
     assert torch.allclose(res.pred, torch.tensor(4.0)) and torch.allclose(res.spread, torch.tensor(2.0))
+
+
+@pytest.mark.parametrize("dtype, edge", [(torch.float32, float("inf")), (torch.float16, 10.0)])
+@pytest.mark.parametrize("merge", ["mean", "median"])
+def test_an_unseen_copy_does_not_reach_the_merge(dtype, edge, merge) -> None:
+    """A zoom-in copy does not see the border; the undo fills it from that copy's edge. An inf there
+    made the mean NaN (inf * 0), and float16's squared differences overflowed the spread."""
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([Resize((1.5, 1.5), p=1.0)])
+    calls = []
+
+    def model(b):
+        out = torch.full((b["image"].shape[0], 1, 32, 64), 300.0, dtype=dtype)
+        if calls:  # the zoomed copy: another value on its top row, which the border pixels are filled from
+            out[..., 0, :] = edge
+        calls.append(1)
+        return out
+
+    res = augundo.tta(model, batch, pipe, n=2, merge=merge, generator=0)
+    alone = res.count == 1
+    assert int(alone.sum()) > 0 and res.pred.dtype == dtype
+    assert bool((res.pred[alone] == 300).all()) and bool((res.spread[alone] == 0).all())
+
+
+def test_a_tensor_shared_by_the_batch_goes_whole_to_every_call() -> None:
+    """Only the per-sample tensors are split by copy: a (4,) table beside B = 2, n = 3 was cut in
+    halves because its length happened to be B * (n - 1)."""
+    batch = {**make_batch(2), "table": torch.arange(4.0)}
+    seen = []
+
+    def model(b):
+        seen.append(b["table"].tolist())
+        return b["image"][:, :1]
+
+    augundo.tta(model, batch, augundo.Pipeline([HorizontalFlip(p=0.5)]), n=3, generator=0, chunk=1)
+    assert seen == [[0.0, 1.0, 2.0, 3.0]] * 3
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_predict_output_is_checked_alike_for_any_n(n) -> None:
+    """n = 1 accepted integer maps and sizes the undo refuses; n > 1 gave torch.cat's own errors."""
+    batch, pipe = make_batch(2), augundo.Pipeline([HorizontalFlip(p=0.5)])
+    with pytest.raises(TypeError, match="floating-point torch.Tensor, got list$"):
+        augundo.tta(lambda b: [b["image"]], batch, pipe, n=n)
+    with pytest.raises(TypeError, match="got a tensor of torch.int64"):
+        augundo.tta(lambda b: b["image"][:, :1].long(), batch, pipe, n=n)
+    with pytest.raises(ValueError, match="7x7 maps for 32x64 images"):
+        augundo.tta(lambda b: b["image"][:, :1, :7, :7], batch, pipe, n=n)
+    res = augundo.tta(lambda b: b["image"][:, :1, ::2, ::2], batch, pipe, n=n)  # a decoder's half size
+    assert res.pred.shape == (2, 1, 16, 32)

@@ -458,6 +458,38 @@ def test_two_cpu_processes_with_torchrun_and_exact_resume(world, tmp_path):
     assert not torch.equal(ckpt["aug_rng"][0], ckpt["aug_rng"][1])  # each rank augments differently
 
 
+def test_averaged_gradients_keep_their_parameters_layout(tmp_path):
+    """--channels-last under torchrun: the averaged gradient was written back contiguous, and the CPU's
+    fused Adam pairs a parameter with its gradient in memory order, so 39% of a channels_last conv's
+    elements got another element's update. A one-rank gloo group runs the real all-reduce; world_size
+    is set to 2 afterwards so that the average is not a no-op (the gradient is halved)."""
+    import torch.distributed as dist
+
+    from integrations.sc_depth.distributed import DataParallel
+
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(3, 8, 3).to(memory_format=torch.channels_last)
+    ref = torch.nn.Conv2d(3, 8, 3)
+    ref.load_state_dict(conv.state_dict())
+    x = torch.randn(2, 3, 9, 9)
+    conv(x.contiguous(memory_format=torch.channels_last)).square().mean().backward()
+    ref(x).square().mean().backward()
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'store'}", rank=0, world_size=1)
+    try:
+        dp = DataParallel("cpu")
+        dp.world_size = 2
+        dp.average_gradients([conv])
+    finally:
+        dist.destroy_process_group()
+    assert conv.weight.grad.stride() == conv.weight.stride()
+    torch.testing.assert_close(conv.weight.grad, ref.weight.grad / 2, rtol=1e-5, atol=1e-7)
+    for p in ref.parameters():
+        p.grad /= 2
+    for net in (conv, ref):
+        torch.optim.Adam(net.parameters(), lr=1e-3, fused=True).step()
+    torch.testing.assert_close(conv.weight.detach(), ref.weight.detach(), rtol=0, atol=1e-6)
+
+
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_keeping_freed_memory_changes_no_number(world, tmp_path):
     """train --malloc keep (the default) only changes where memory comes from: the same log, bit for bit.

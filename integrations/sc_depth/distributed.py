@@ -48,7 +48,11 @@ class DataParallel:
         return bool(finite.item() == 1)
 
     def average_gradients(self, nets: Iterable[nn.Module]) -> None:
-        """One all-reduce of every gradient, flattened, divided by world_size (missing grads count as 0)."""
+        """One all-reduce of every gradient, flattened, divided by world_size (missing grads count as 0).
+
+        Each averaged gradient is written back in its parameter's memory layout: the fused Adam on the
+        CPU pairs a parameter with its gradient in memory order, so a contiguous gradient of a
+        channels_last weight (``--channels-last``) would update the wrong elements."""
         if not self.active:
             return
         params = [p for net in nets for p in net.parameters()]
@@ -59,7 +63,7 @@ class DataParallel:
         offset = 0
         for p in params:
             n = p.numel()
-            p.grad = flat[offset:offset + n].view_as(p).clone()
+            p.grad = torch.empty_like(p).copy_(flat[offset:offset + n].view(p.shape))  # p's strides
             offset += n
 
     def broadcast(self, nets: Iterable[nn.Module], with_parameters: bool) -> None:

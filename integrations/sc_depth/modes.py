@@ -151,6 +151,7 @@ def _naive_views(snippet: Snippet, pipe: augundo.Pipeline, generator: torch.Gene
     occlusion ops change only the networks' inputs, as in every standard pipeline: they run on the
     snippet stacked into one tall image per sample (B, 3, n H, W), so contrast blends with one mean
     per snippet and each frame gets the same colours, then the geometric draw is replayed on them.
+    An occlusion op is drawn once over that tall image, so its patches fall differently in each frame.
     """
     geo, colour = split_pipeline(pipe)
     n, h = 1 + len(snippet.refs), snippet.tgt.shape[-2]

@@ -12,16 +12,19 @@ What is timed, per iteration (medians over repeats, after warm-up):
   a mask, then ``inverse`` on the prediction as an image (bilinear, like augundo's undo). Not the
   same work in every respect: kornia updates no intrinsics, returns no validity mask and removes
   no sparse points; its RandomErasing cuts one rectangle of 2.5-12.5% of the image (and of the
-  sparse map) where the preset removes many 5x5 patches; it applies the four colour ops together
+  sparse map, which augundo's patch removal leaves alone) where the preset removes many 5x5 patches; it applies the four colour ops together
   to half of the samples and the three affine ops together to half, where augundo draws each op
   per sample; and in kornia 0.9 every op is computed on the whole batch and blended with
   ``torch.where``, so p = 0.5 does not halve its work.
-* floor: the resamplings alone, with the very matrices augundo draws (same seed): one
-  ``F.grid_sample`` of the image (bilinear) and of the sparse depth (nearest) with the forward
-  matrix, and one of the prediction with the inverse, over the samples whose geometry needs
-  interpolation (identities and flips are exact index ops, counted as free), with the grids
-  built by broadcasting (``x = a u + (b v + c)``, as augundo builds them; ``F.affine_grid``'s
-  batched product costs more than the resampling on a CPU). No colour, occlusion, K or mask.
+* floor: the two bilinear resamplings alone, with the very matrices augundo draws (same seed):
+  ``F.grid_sample`` of the image with the forward matrix and of the prediction with the inverse,
+  over the samples whose geometry needs interpolation (identities and flips are exact index ops,
+  counted as free), each run of consecutive samples as a view of the batch (no gather), with the
+  grids built by broadcasting (``x = a u + (b v + c)``, as augundo builds them;
+  ``F.affine_grid``'s batched product costs more than the resampling on a CPU). No colour,
+  occlusion, sparse points, K or mask. (Before 2026-12-18 the floor also gathered the samples with
+  ``index_select`` and ran a nearest ``grid_sample`` of the sparse map, which augundo does not do:
+  it scatters the points; BENCHMARKS.md's earlier floors include that work.)
 
 The CPU rows come twice (``--allocator both``, the default): first with the C library's default
 malloc, then with freed memory kept (``integrations.memory.keep_freed_memory``). glibc hands large freed blocks back
@@ -38,11 +41,14 @@ Two more tables:
   (displaced points take a free neighbour) against ``sparse_collisions="drop"`` and against
   ``grid_sample`` nearest, with the fraction of in-view points each keeps.
 * tta: ``augundo.tta(model, batch, pipe, n=8)`` (copies augmented and undone in one batched
-  call each) against 8 separate calls (augment, predict, undo, per copy) merged the same way,
-  on a small convolutional model, with the model's own time for reference.
+  call each) against 8 separate calls (augment, predict, undo, per copy) merged the same way
+  (mean, count and standard deviation over the copies that saw each pixel), on a small
+  convolutional model, with the model's own time for reference. Both draw from the same
+  distribution with the same seed, but not the same draws: ``tta`` draws its 7 augmented copies
+  as one batch of 7B samples, the separate calls 7 batches of B.
 
-``--stages`` prints instead what each stage of the preset costs (the preset with that stage's codes
-disabled, the other draws unchanged, freed memory kept) and the kornia / augundo ratio the whole
+``--stages`` prints instead what each stage of the preset costs (the preset with that stage's
+transforms at p = 0, so that every other transform draws the same values, freed memory kept) and the kornia / augundo ratio the whole
 would reach if that stage cost nothing.
 """
 from __future__ import annotations
@@ -154,8 +160,21 @@ def needs_interpolation(matrix: torch.Tensor, size: tuple[int, int], tol: float 
     return (~exact).nonzero().squeeze(1).tolist()
 
 
+def runs_of(indices: list[int]) -> list[tuple[int, int]]:
+    """Sorted indices as half-open runs of consecutive values: [0, 2, 3] -> [(0, 1), (2, 4)]."""
+    out: list[tuple[int, int]] = []
+    for i in indices:
+        if out and out[-1][1] == i:
+            out[-1] = (out[-1][0], i + 1)
+        else:
+            out.append((i, i + 1))
+    return out
+
+
 def bench_floor(batch, pred, draws: int):
-    """The same matrices augundo draws (same seed): the resamplings of the samples that need them."""
+    """The same matrices augundo draws (same seed): the image's and the prediction's resamplings of
+    the samples that need them, each run of consecutive samples resampled in place as a view (no
+    gather, no copy)."""
     _, _, h, w = batch["image"].shape
     pipe, gen = augundo.preset("kitti-completion"), torch.Generator().manual_seed(0)
     plans = []
@@ -164,20 +183,21 @@ def bench_floor(batch, pred, draws: int):
         matrix = pipe(batch, generator=gen)[1].matrix
         idx = needs_interpolation(matrix, (h, w))
         a = augundo.geometry.to_normalised(matrix[idx], (h, w))
-        plans.append((torch.tensor(idx, device=dev), torch.linalg.inv(a)[:, :2].float().to(dev), a[:, :2].float().to(dev)))
+        plans.append((runs_of(idx), torch.linalg.inv(a)[:, :2].float().to(dev), a[:, :2].float().to(dev)))
     it = iter(plans * 2)
 
     def run():
-        idx, theta_inv, theta = next(it)
-        if idx.numel() == 0:
-            return None
-        grid = broadcast_grid(theta_inv, (h, w))
-        image = F.grid_sample(batch["image"].index_select(0, idx), grid, mode="bilinear", padding_mode="border",
-                              align_corners=False)
-        sparse = F.grid_sample(batch["sparse_depth"].index_select(0, idx), grid, mode="nearest", align_corners=False)
-        undone = F.grid_sample(pred.index_select(0, idx), broadcast_grid(theta, (h, w)), mode="bilinear",
-                               padding_mode="border", align_corners=False)
-        return image, sparse, undone
+        runs, theta_inv, theta = next(it)
+        out, k = [], 0
+        for start, stop in runs:
+            n = stop - start
+            image = F.grid_sample(batch["image"][start:stop], broadcast_grid(theta_inv[k:k + n], (h, w)),
+                                  mode="bilinear", padding_mode="border", align_corners=False)
+            undone = F.grid_sample(pred[start:stop], broadcast_grid(theta[k:k + n], (h, w)), mode="bilinear",
+                                   padding_mode="border", align_corners=False)
+            out.append((image, undone))
+            k += n
+        return out
 
     return run
 
@@ -249,8 +269,11 @@ def bench_tta(device: str, repeats: int, n: int = 8) -> None:
             preds.append(p)
             seen.append(v)
         seen[0] = torch.ones_like(seen[1])
-        stack, mask = torch.stack(preds), torch.stack(seen).to(preds[0].dtype)
-        return (stack * mask).sum(0) / mask.sum(0)
+        stack, mask = torch.stack(preds), torch.stack(seen)
+        count = mask.sum(0)
+        mean = torch.where(mask, stack, 0.0).sum(0) / count
+        spread = (torch.where(mask, (stack - mean) ** 2, 0.0).sum(0) / count).sqrt()
+        return mean, count, spread
 
     with torch.inference_mode():
         r = timed({"tta n=8 (default)": lambda: augundo.tta(predict, batch, pipe, n=n, generator=gens["default"]),
@@ -269,13 +292,19 @@ STAGES = {"colour (BRI CON SAT HUE)": ["BRI", "CON", "SAT", "HUE"], "occlusion (
 
 
 def bench_stages(device: str, args) -> None:
-    """``--stages``: what each stage of the preset costs, as the preset with that stage's codes disabled
-    (same draws otherwise), interleaved with kornia and the floor; and the kornia / augundo ratio the
+    """``--stages``: what each stage of the preset costs, as the preset with that stage's transforms at
+    p = 0 (the same draws otherwise), interleaved with kornia and the floor; and the kornia / augundo ratio the
     whole would reach if that stage cost nothing."""
     batch, pred = main_inputs(args, device)
 
     def variant(disable):
-        pipe = augundo.preset("kitti-completion", disable=disable)
+        """The preset with the transforms of these codes at p = 0: they apply to no sample and are
+        skipped, while every transform still draws its values, so the others draw what they draw
+        in the whole preset (removing them would shift every later draw)."""
+        pipe = augundo.preset("kitti-completion")
+        for t in pipe.transforms:
+            if set(t.codes) & set(disable):
+                t.p = 0.0
         gen = torch.Generator().manual_seed(0)
         return lambda: pipe(batch, generator=gen)[1].undo(pred)
 
@@ -285,7 +314,7 @@ def bench_stages(device: str, args) -> None:
     if args.kornia:
         fns["kornia"] = bench_kornia(batch, pred)
     r = timed(fns, args.repeats, device)
-    print(f"\nstages of kitti-completion + undo ({device}; each row: the preset with those codes disabled)")
+    print(f"\nstages of kitti-completion + undo ({device}; each row: the preset with those codes at p = 0)")
     print(f"{'':<48}{'ms':>8}{'stage ms':>10}{'kornia / rest':>15}")
     for name, ms in r.items():
         stage = r["augundo"] - ms if name.startswith("without") else None
@@ -321,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                         "to the kernel, so later calls pay page faults to map them again), with freed memory "
                         "kept (keep_freed_memory: no call pays for another's frees), or both, in that order")
     p.add_argument("--stages", action="store_true",
-                   help="instead of the tables: each stage's cost (the preset with its codes disabled) and the "
+                   help="instead of the tables: each stage's cost (the preset with its codes at p = 0) and the "
                         "kornia / augundo ratio if that stage cost nothing (with freed memory kept)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)

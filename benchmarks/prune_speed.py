@@ -85,12 +85,15 @@ def with_onednn(net: DispResNet) -> DispResNet:
 
 
 def time_all(calls: dict[str, object], cuda: bool, repeats: int, warmup: int = 3) -> dict[str, float]:
-    """Median ms of each call; repeats interleaved round-robin."""
+    """Median ms of each call; repeats interleaved round-robin, the order rotated each round (so
+    that no variant always follows the same one)."""
     sync = torch.cuda.synchronize if cuda else (lambda: None)
     times: dict[str, list[float]] = {k: [] for k in calls}
+    names = list(calls)
     with torch.inference_mode():
         for r in range(warmup + repeats):
-            for name, call in calls.items():
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                call = calls[name]
                 sync()
                 t = time.perf_counter()
                 call()

@@ -165,3 +165,33 @@ def test_gpu_rows_script_runs_on_the_cpu_at_tiny_scale(tmp_path):
 def test_augment_benchmark_stages(capsys):
     out = _run("augment", ["--stages", "--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1"], capsys)
     assert "without colour (BRI CON SAT HUE)" in out and "nothing applied" in out and "kornia / rest" in out
+
+
+def test_augment_floor_is_augundos_own_resampling_and_stages_keep_the_draws():
+    """The floor resamples what augundo resamples (same matrices, same samples, views instead of
+    gathers); a stage "without X" sets X's transforms to p = 0, so the other transforms draw the
+    same values as in the whole preset (removing them shifted every later draw)."""
+    import augundo
+
+    bench = load_example("augment", "benchmarks")
+    batch = bench.make_inputs(4, 32, 64, "cpu")
+    pred = torch.rand(4, 1, 32, 64, generator=torch.Generator().manual_seed(1))
+    floor = bench.bench_floor(batch, pred, 3)
+    pipe = augundo.preset("kitti-completion")
+    for t in pipe.transforms:  # geometry only, for the comparison of the images
+        t.p = t.p if set(t.codes) & set(bench.STAGES["geometry (FLP TRN RZD RZU ROT)"]) else 0.0
+    gen = torch.Generator().manual_seed(0)
+    whole, g_whole = augundo.preset("kitti-completion"), torch.Generator().manual_seed(0)
+    checked = 0
+    for _ in range(3):
+        out, record = pipe(batch, generator=gen)
+        assert torch.equal(record.matrix, whole(batch, generator=g_whole)[1].matrix)
+        undone = record.undo(pred)[0]
+        idx = bench.needs_interpolation(record.matrix, (32, 64))
+        pieces = floor()
+        image = torch.cat([p[0] for p in pieces]) if pieces else torch.empty(0, 3, 32, 64)
+        back = torch.cat([p[1] for p in pieces]) if pieces else torch.empty(0, 1, 32, 64)
+        torch.testing.assert_close(image, out["image"][idx], atol=1e-5, rtol=0)
+        torch.testing.assert_close(back, undone[idx], atol=1e-5, rtol=0)
+        checked += len(idx)
+    assert checked > 0

@@ -54,6 +54,7 @@ would reach if that stage cost nothing.
 from __future__ import annotations
 
 import argparse
+import itertools
 import platform
 import statistics
 import sys
@@ -162,13 +163,8 @@ def needs_interpolation(matrix: torch.Tensor, size: tuple[int, int], tol: float 
 
 def runs_of(indices: list[int]) -> list[tuple[int, int]]:
     """Sorted indices as half-open runs of consecutive values: [0, 2, 3] -> [(0, 1), (2, 4)]."""
-    out: list[tuple[int, int]] = []
-    for i in indices:
-        if out and out[-1][1] == i:
-            out[-1] = (out[-1][0], i + 1)
-        else:
-            out.append((i, i + 1))
-    return out
+    groups = itertools.groupby(enumerate(indices), key=lambda pair: pair[1] - pair[0])  # constant within a run
+    return [(g[0][1], g[-1][1] + 1) for g in (list(grp) for _, grp in groups)]
 
 
 def bench_floor(batch, pred, draws: int):

@@ -3,8 +3,9 @@
     python examples/roundtrip.py            # writes examples/out/roundtrip.png
 
 Stands in for the network with the augmented ground-truth depth (``out["depth"]`` is warped
-exactly like a prediction would be), so the undone map must equal the original depth wherever
-``valid`` is True: the printed error is the round-trip error of the warp itself.
+exactly like a prediction would be), so the undone map matches the original depth wherever
+``valid`` is True up to the resampling of two warps (nearest there and back, through a rotation and
+a zoom): the printed error is that round-trip error of the warp itself, a few thousandths.
 """
 from __future__ import annotations
 

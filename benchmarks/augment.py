@@ -287,6 +287,16 @@ STAGES = {"colour (BRI CON SAT HUE)": ["BRI", "CON", "SAT", "HUE"], "occlusion (
           "geometry (FLP TRN RZD RZU ROT)": ["FLP", "TRN", "RZD", "RZU", "ROT"]}
 
 
+def at_p0(pipe: augundo.Pipeline, codes) -> augundo.Pipeline:
+    """``pipe`` with the transforms of these paper codes at p = 0: they apply to no sample and are
+    skipped, while every transform still draws its values, so the others draw what they draw in the
+    whole pipeline (removing them, as ``preset(disable=...)`` does, shifts every later draw)."""
+    for t in pipe.transforms:
+        if set(t.codes) & set(codes):
+            t.p = 0.0
+    return pipe
+
+
 def bench_stages(device: str, args) -> None:
     """``--stages``: what each stage of the preset costs, as the preset with that stage's transforms at
     p = 0 (the same draws otherwise), interleaved with kornia and the floor; and the kornia / augundo ratio the
@@ -294,13 +304,7 @@ def bench_stages(device: str, args) -> None:
     batch, pred = main_inputs(args, device)
 
     def variant(disable):
-        """The preset with the transforms of these codes at p = 0: they apply to no sample and are
-        skipped, while every transform still draws its values, so the others draw what they draw
-        in the whole preset (removing them would shift every later draw)."""
-        pipe = augundo.preset("kitti-completion")
-        for t in pipe.transforms:
-            if set(t.codes) & set(disable):
-                t.p = 0.0
+        pipe = at_p0(augundo.preset("kitti-completion"), disable)
         gen = torch.Generator().manual_seed(0)
         return lambda: pipe(batch, generator=gen)[1].undo(pred)
 

@@ -177,15 +177,17 @@ def test_augment_floor_is_augundos_own_resampling_and_stages_keep_the_draws():
     batch = bench.make_inputs(4, 32, 64, "cpu")
     pred = torch.rand(4, 1, 32, 64, generator=torch.Generator().manual_seed(1))
     floor = bench.bench_floor(batch, pred, 3)
-    pipe = augundo.preset("kitti-completion")
-    for t in pipe.transforms:  # geometry only, for the comparison of the images
-        t.p = t.p if set(t.codes) & set(bench.STAGES["geometry (FLP TRN RZD RZU ROT)"]) else 0.0
-    gen = torch.Generator().manual_seed(0)
-    whole, g_whole = augundo.preset("kitti-completion"), torch.Generator().manual_seed(0)
+    not_geometry = [c for k, codes in bench.STAGES.items() if not k.startswith("geometry") for c in codes]
+    pipe = bench.at_p0(augundo.preset("kitti-completion"), not_geometry)  # geometry only, to compare images
+    no_colour = bench.at_p0(augundo.preset("kitti-completion"), bench.STAGES["colour (BRI CON SAT HUE)"])
+    gens = [torch.Generator().manual_seed(0) for _ in range(3)]
+    whole = augundo.preset("kitti-completion")
     checked = 0
     for _ in range(3):
-        out, record = pipe(batch, generator=gen)
-        assert torch.equal(record.matrix, whole(batch, generator=g_whole)[1].matrix)
+        out, record = pipe(batch, generator=gens[0])
+        full = whole(batch, generator=gens[1])[1]
+        assert torch.equal(record.matrix, full.matrix)
+        assert torch.equal(no_colour(batch, generator=gens[2])[1].matrix, full.matrix)
         undone = record.undo(pred)[0]
         idx = bench.needs_interpolation(record.matrix, (32, 64))
         pieces = floor()

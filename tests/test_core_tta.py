@@ -142,3 +142,15 @@ def test_predict_output_is_checked_alike_for_any_n(n) -> None:
         augundo.tta(lambda b: b["image"][:, :1, :7, :7], batch, pipe, n=n)
     res = augundo.tta(lambda b: b["image"][:, :1, ::2, ::2], batch, pipe, n=n)  # a decoder's half size
     assert res.pred.shape == (2, 1, 16, 32)
+
+
+def test_float16_copies_far_apart_merge_in_float32() -> None:
+    """Two seen float16 copies 0 and 600 apart: their squared difference (360000) overflows float16
+    (max 65504), which made the spread inf; merged in float32 it is 300, returned as float16."""
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([HorizontalFlip(p=1.0)])  # the flipped copy sees every pixel
+    outputs = iter([torch.zeros(1, 1, 32, 64, dtype=torch.float16), torch.full((1, 1, 32, 64), 600.0,
+                                                                              dtype=torch.float16)])
+    res = augundo.tta(lambda b: next(outputs), batch, pipe, n=2, generator=0)
+    assert res.pred.dtype == res.spread.dtype == torch.float16 and bool((res.count == 2).all())
+    assert bool((res.pred == 300).all()) and bool((res.spread == 300).all())

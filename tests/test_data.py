@@ -183,6 +183,21 @@ def test_unpadded_frame_numbers_are_read_in_number_order(tmp_path: Path) -> None
     with pytest.raises(ValueError, match=r"3\.jpg and 3\.png are both frame 3"):
         data.read_sequence(scene)
     (scene / "3.jpg").unlink()
+    (scene / "cover.png").write_bytes((scene / "3.png").read_bytes())  # text order came back beside it
+    with pytest.raises(ValueError, match=r"named by number, but cover\.png is not"):
+        data.read_sequence(scene)
+    (scene / "cover.png").unlink()
     (scene / "7.png").unlink()
     with pytest.raises(ValueError, match=r"frame 7\.png is missing"):
         data.read_sequence(scene)
+
+
+def test_named_frames_are_ordered_by_the_numbers_in_their_names(tmp_path: Path) -> None:
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    np.savetxt(scene / "cam.txt", KITTI_K)
+    for k in (1, 2, 10, 11):
+        cv2.imwrite(str(scene / f"frame_{k}.png"), np.zeros((8, 8, 3), np.uint8))
+    cv2.imwrite(str(scene / "frame_\u00b2.png"), np.zeros((8, 8, 3), np.uint8))  # a superscript: not a number
+    names = [p.name for p in data.read_sequence(scene).frames]
+    assert names == ["frame_1.png", "frame_2.png", "frame_10.png", "frame_11.png", "frame_\u00b2.png"]

@@ -4,7 +4,7 @@ The layout (SC-SfMLearner-Release ``data/prepare_train_data.py``; :mod:`integrat
 writes the same)::
 
     root/train.txt, val.txt[, test.txt]   scene folder names, one a line
-    root/<scene>/*.jpg (or .png)          frames, by number when all are numbered (0.jpg, 1.jpg, ... or 000000.jpg), else by name
+    root/<scene>/*.jpg (or .png)          frames, by number (0.jpg, 1.jpg, ... or 000000.jpg; frame_2 before frame_10)
     root/<scene>/cam.txt                  3x3 intrinsics at the stored frame size
     root/<scene>/<frame>.npy              optional depth beside each frame (float32 metres, 0 = none)
     root/<scene>/poses.txt                optional, KITTI odometry: 12 numbers a line, 3x4 camera-to-world
@@ -19,6 +19,7 @@ nearest neighbour (never mixing depths across an edge; 0 stays "invalid").
 from __future__ import annotations
 
 import functools
+import re
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -144,13 +145,27 @@ def _read_poses(path: Path, n: int) -> np.ndarray:
     return poses
 
 
+_NUMBER = re.compile(r"[0-9]+")  # ASCII digits only (str.isdigit also takes superscripts, which int() refuses)
+
+
+def _natural_key(path: Path) -> list:
+    """frame_2.png before frame_10.png: the name's digit runs compared as numbers."""
+    return [int(part) if i % 2 else part for i, part in enumerate(re.split(r"([0-9]+)", path.name))]
+
+
 def _frame_order(folder: Path, frames: list[Path]) -> list[Path]:
     """The frames in sequence order. Frames named by number (000000.jpg, or 0.jpg ... 11.jpg unpadded)
-    are ordered by their number and must not skip or repeat one (ValueError naming the frame);
-    other names are ordered as text."""
-    frames = sorted(frames)
-    if not all(f.stem.isdigit() for f in frames):
-        return frames
+    are ordered by their number and must not skip or repeat one, nor sit beside a frame named
+    otherwise (ValueError naming the file); other names are ordered with their digit runs read as
+    numbers (frame_2.png before frame_10.png)."""
+    numbered = [f for f in frames if _NUMBER.fullmatch(f.stem)]
+    if not numbered:
+        return sorted(frames, key=_natural_key)
+    if len(numbered) != len(frames):
+        odd = sorted(f.name for f in frames if not _NUMBER.fullmatch(f.stem))
+        raise ValueError(f"{folder}: the frames are named by number, but {odd[0]} is not"
+                         + (f" (nor {len(odd) - 1} more)" if len(odd) > 1 else "")
+                         + "; move other images out of the scene folder")
     frames = sorted(frames, key=lambda f: (int(f.stem), f.name))
     numbers = [int(f.stem) for f in frames]
     for a, b in zip(frames, frames[1:]):

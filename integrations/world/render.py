@@ -8,9 +8,10 @@ Intersections are tested only inside each cuboid's projected bounding rectangle 
 the cuboid to the near plane), so the cost is about the sum of the objects' image areas.
 Shading lives in ``shade``.
 
-Shading is view-independent (Lambertian sun + sky ambient, static ground shadows, haze), so a
-static point has the same colour in every frame up to texture filtering: what makes the
-ground-truth photometric reprojection check meaningful.
+Shading is view-independent (Lambertian sun + sky ambient, static ground shadows) but for the
+distance haze, so a static point has the same colour in every frame up to texture filtering and the
+haze's change with its distance (about 0.002 a frame): what makes the ground-truth photometric
+reprojection check meaningful.
 """
 from __future__ import annotations
 

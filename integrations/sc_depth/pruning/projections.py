@@ -77,11 +77,14 @@ def all_patterns() -> Tensor:
     return torch.stack(rows)
 
 
+_BITS = 2 ** torch.arange(9)  # entry i of a flattened 3x3 kernel is bit i of its pattern's code
+
+
 def pattern_codes(patterns: Tensor) -> Tensor:
     """Each (..., 9) or (..., 3, 3) bool pattern as one integer, bit ``i`` for entry ``i`` (0..511)."""
     if patterns.shape[-2:] == (3, 3):
         patterns = patterns.flatten(-2)
-    return (patterns.long() * 2 ** torch.arange(9, device=patterns.device)).sum(-1)
+    return (patterns.long() * _BITS.to(patterns.device)).sum(-1)
 
 
 def pattern_library(weights: list[Tensor], k: int) -> Tensor:
@@ -96,7 +99,6 @@ def pattern_library(weights: list[Tensor], k: int) -> Tensor:
     if not 1 <= k <= 56:
         raise ValueError(f"the pattern library holds 1..56 patterns (C(8,3) with the centre), got {k}")
     cands = all_patterns()
-    bit = 2 ** torch.arange(9)
     code = pattern_codes(cands)
     histogram = torch.zeros(512, dtype=torch.long)
     for w in weights:
@@ -104,7 +106,7 @@ def pattern_library(weights: list[Tensor], k: int) -> Tensor:
         a = w.detach().abs().flatten(2).flatten(0, 1).float().cpu()  # (kernels, 9)
         a[:, CENTRE] = float("inf")  # the centre is always kept
         top = torch.topk(a, 4, dim=1).indices
-        histogram += torch.bincount(bit[top].sum(1), minlength=512)
+        histogram += torch.bincount(_BITS[top].sum(1), minlength=512)  # the code of centre + top 3
     counts = histogram[code]
     order = sorted(range(len(cands)), key=lambda i: (-int(counts[i]), i))
     return cands[order[:k]]

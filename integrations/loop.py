@@ -99,6 +99,9 @@ class TrainLoop:
         if has_last and self.step >= opts.steps and writer:
             print(f"{self.out}: already at step {self.step} of --steps {opts.steps}: nothing to train "
                   "(pass a larger --steps to train on)", file=sys.stderr)
+        elif has_last and self.stopped and writer:
+            print(f"{self.out}: stopped early at step {self.step}: nothing to train (a larger --patience, "
+                  "or 0, trains on)", file=sys.stderr)
         bar = self._progress_bar() if writer else None
         steps = self.train_steps()
         while self.step < opts.steps and not self.stopped:

@@ -119,6 +119,28 @@ def test_config_gives_the_runs_options_as_defaults(run, tmp_path):
     assert opts.out == str(tmp_path / "new") and not opts.resume
 
 
+def test_a_switch_from_config_can_be_turned_back_on_the_command_line(run, tmp_path):
+    """The switches were one-way store_true / store_false flags, so a config.json with
+    channels_last on, or progress off, could not be undone ("flags given here win")."""
+    import json
+
+    from integrations.deepvo.options import parse_train as parse_deepvo
+    from integrations.sc_depth.options import parse_train
+
+    config = json.loads((run / "config.json").read_text())
+    config.update(channels_last=True, align_corners=True, stacked_depth=True, progress=False)
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config))
+    out = ["--out", str(tmp_path / "new")]
+    taken = parse_train(["--config", str(path), *out])
+    assert taken.channels_last and taken.align_corners and taken.stacked_depth and not taken.progress
+    back = parse_train(["--config", str(path), *out, "--no-channels-last", "--no-align-corners", "--no-stacked-depth",
+                        "--progress"])
+    assert not (back.channels_last or back.align_corners or back.stacked_depth) and back.progress
+    assert not parse_train([*out, "--data", "d", "--no-progress"]).progress  # the old flag still works
+    assert parse_deepvo(["--data", "d", *out, "--no-progress", "--progress"]).progress  # the last one wins
+
+
 def test_a_config_from_before_augment_refs_keeps_augmented_refs(run, tmp_path):
     import json
 

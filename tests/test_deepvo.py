@@ -188,7 +188,7 @@ def test_overfits_a_10_frame_sequence_at_the_study_scale(tiny_world):
     assert np.degrees(r) < 0.01 and r < 0.1 * r_const
 
 
-def test_training_writes_its_run_and_early_stops(tiny_world, tmp_path, monkeypatch):
+def test_training_writes_its_run_and_early_stops(tiny_world, tmp_path, monkeypatch, capsys):
     run = tmp_path / "r"
     o = opts(tiny_world, run, steps=40, val_every=1, patience=2, optimizer="adam")
     prepare_run(o)
@@ -204,7 +204,13 @@ def test_training_writes_its_run_and_early_stops(tiny_world, tmp_path, monkeypat
     ckpt = torch.load(run / "last.pt", weights_only=False)
     assert ckpt["stopped"] and ckpt["step"] == 4
     train(opts(tiny_world, run, steps=40, val_every=1, patience=2, optimizer="adam", resume=True))
-    assert len(read_log(run)) == 4  # a stopped run stays stopped
+    assert len(read_log(run)) == 4  # a stopped run stays stopped (and says so)
+    assert "stopped early at step 4" in capsys.readouterr().err
+    # --patience may change on --resume: a larger one trains on (it silently did nothing before)
+    t = DeepVOTrainer(opts(tiny_world, run, steps=6, val_every=1, patience=5, optimizer="adam", resume=True))
+    monkeypatch.setattr(t, "validate", lambda: {"loss": 0.9, "t_mse": 0.0, "r_mse": 0.0})
+    t.fit()
+    assert [r["step"] for r in read_log(run)] == [str(k) for k in range(1, 7)]
 
 
 def test_resume_equals_an_uninterrupted_run(tiny_world, tmp_path):

@@ -60,8 +60,8 @@ class DeepVOOptions:
                            low=0, resumable=True)
     resume: bool = option(False, "continue exactly where RUN/last.pt left off", action="store_true", resumable=True)
     device: str = option("cpu", "device", choices=("cpu", "cuda"), resumable=True)
-    progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,
-                            shown="a progress bar")
+    progress: bool = option(True, "a progress bar on stderr (--no-progress: none)", flag="--no-progress",
+                            action="store_false", resumable=True)
 
     @property
     def hidden_size(self) -> int:

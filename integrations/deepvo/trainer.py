@@ -185,7 +185,9 @@ class DeepVOTrainer(TrainLoop):
             self.clip_generator.set_state(ckpt["clip_rng"])
             set_cuda_rng_states(ckpt.get("cuda_rng"), self.device.type == "cuda")
             self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
-            self.since_best, self.stopped = int(ckpt["since_best"]), bool(ckpt["stopped"])
+            self.since_best = int(ckpt["since_best"])
+            # the early stop under this run's --patience (resumable): a larger one, or 0, trains on
+            self.stopped = bool(ckpt["stopped"]) and 0 < self.opts.patience <= self.since_best
         except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
             raise ValueError(f"{path}: its RNG states or step counters cannot be restored ({first_line(e)}): "
                              "the file is damaged or not a DeepVO last.pt") from None

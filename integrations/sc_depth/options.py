@@ -108,8 +108,8 @@ class TrainOptions:
     workers: int = option(0, "DataLoader workers", low=0, resumable=True)
     malloc: str = option("keep", MALLOC_HELP, choices=MALLOC_CHOICES, resumable=True)
     max_bad_steps: int = option(5, "stop after this many non-finite losses in a row", low=1, resumable=True)
-    progress: bool = option(True, "no progress bar", flag="--no-progress", action="store_false", resumable=True,
-                            shown="a progress bar")
+    progress: bool = option(True, "a progress bar on stderr (--no-progress: none)", flag="--no-progress",
+                            action="store_false", resumable=True)
     # pruning (integrations/sc_depth/pruning, docs/pruning.md); --steps stays the total: dense, ADMM, fine-tuning
     prune: str = option("none", "prune the encoders' 3x3 convolutions: ADMM, hard pruning, masked fine-tuning",
                         choices=PRUNE_METHODS)
@@ -153,7 +153,7 @@ def _flag(name: str) -> str:
 def _shown(value: Any, meta: dict) -> str:
     """A default as a user would type it (:func:`~integrations.args.shown_default`), or the field's
     own ``shown`` text where it has one (a switch that is off, an option whose default is computed)."""
-    if meta.get("shown") and value in (None, "", True) or (meta.get("shown") and meta.get("action") == "store_false"):
+    if meta.get("shown") and value in (None, "", True):
         return meta["shown"]
     return shown_default(value, meta.get("type"))
 
@@ -249,6 +249,12 @@ def options_parser(cls: type, prog: str, description: str, defaults: dict | None
         default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
         shown = "required" if m.get("shown") == "required" else f"default: {_shown(default, m)}"
         kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} ({shown})")
+        flag = m["flag"] or _flag(f.name)
+        if m["action"] in ("store_true", "store_false") and f.name != "resume":
+            # both ways, --X and --no-X: a switch that --config turned on (or off) can be turned back
+            p.add_argument(flag.replace("--no-", "--", 1), action=argparse.BooleanOptionalAction, **kw)
+            p._actions[-1].help = kw["help"]  # not BooleanOptionalAction's own "(default: True)" suffix
+            continue
         if m["action"]:
             kw["action"] = m["action"]
         else:
@@ -256,7 +262,7 @@ def options_parser(cls: type, prog: str, description: str, defaults: dict | None
             for key in ("choices", "metavar"):
                 if m[key]:
                     kw[key] = m[key]
-        p.add_argument(m["flag"] or _flag(f.name), **kw)
+        p.add_argument(flag, **kw)
     return p
 
 

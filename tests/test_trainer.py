@@ -577,6 +577,22 @@ def test_a_run_killed_after_its_first_validation_can_resume(world, tmp_path, mon
     assert [r["step"] for r in read_log(run)] == ["1", "2", "3"]
 
 
+def test_a_resume_with_other_val_frames_starts_best_afresh(world, tmp_path, monkeypatch, capsys):
+    """--val-frames may change on --resume, but the best abs_rel so far was scored on other frames:
+    best.pt kept a step that a worse-looking score on the new frames could never replace."""
+    from integrations.sc_depth.stats import VAL_FIELDS
+
+    run = tmp_path / "r"
+    scores = iter([0.3, 0.2, 0.5, 0.6])
+    monkeypatch.setattr(Trainer, "validate", lambda self: {**dict.fromkeys(VAL_FIELDS[1:], 0.0),
+                                                           "abs_rel": next(scores)})
+    train(opts(world, run, aug="none", steps=2, val_every=1, val_frames=4))
+    train(opts(world, run, aug="none", steps=4, val_every=1, val_frames=2, resume=True))
+    assert "--val-frames changed on --resume" in capsys.readouterr().err
+    # 0.5 at step 3, the first score on the new frames, is their best (0.6 at step 4 is not)
+    assert torch.load(run / "best.pt", weights_only=False)["step"] == 3
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--photo-weight", "nan"], "--photo-weight must be a finite number, got nan"),  # NaN passed every range check
     (["--smooth-weight", "-1"], "--smooth-weight must be >= 0.0, got -1.0"),

@@ -26,6 +26,7 @@ from ..loop import TrainLoop, generator_seed
 from ..sc_depth.distributed import device_for
 from ..sc_depth.runfiles import (
     atomic_write,
+    best_on_this_validation,
     checkpoint_options,
     cuda_rng_states,
     first_line,
@@ -191,6 +192,7 @@ class DeepVOTrainer(TrainLoop):
         except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
             raise ValueError(f"{path}: its RNG states or step counters cannot be restored ({first_line(e)}): "
                              "the file is damaged or not a DeepVO last.pt") from None
+        self.best = best_on_this_validation(self.best, options, mine, defaults, path)
 
     # ------------------------------------------------------------------ the loop (integrations/loop.py)
 

@@ -14,6 +14,7 @@ import io
 import json
 import os
 import pickle
+import sys
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -297,9 +298,27 @@ class Checkpoints:
         except damage as e:
             raise _damaged(path, "RNG states", e) from None
         try:
-            return int(ckpt["step"]), float(ckpt["best_abs_rel"])
+            step, best = int(ckpt["step"]), float(ckpt["best_abs_rel"])
         except damage as e:
             raise _damaged(path, "step and best abs_rel", e) from None
+        return step, best_on_this_validation(best, options, self.options, defaults, path)
+
+
+VALIDATION_OPTIONS = ("val_frames",)  # resumable, but they change the frames a validation scores
+
+
+def best_on_this_validation(best: float, saved: dict, options: dict, defaults: dict, path: Path | str) -> float:
+    """The best validation score a resumed run compares with: the saved one, or inf when an option of
+    :data:`VALIDATION_OPTIONS` changed on ``--resume`` (a score on other frames is no yardstick, so
+    the next validation starts best.pt afresh; said on stderr)."""
+    changed = [k for k in VALIDATION_OPTIONS
+               if k in options and jsonish(saved.get(k, defaults.get(k))) != jsonish(options[k])]
+    if not changed or best == float("inf"):
+        return best
+    flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+    print(f"{path}: {flags} changed on --resume, so the best validation so far ({best:.5g}) was measured on "
+          "other frames: the next validation starts best.pt afresh", file=sys.stderr)
+    return float("inf")
 
 
 def check_optimizer_state(saved: object, optimizer: torch.optim.Optimizer) -> None:

@@ -39,6 +39,11 @@ def size_arg(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def flag_name(field: str) -> str:
+    """An option's field name as its command-line flag: ``val_frames`` -> ``--val-frames``."""
+    return "--" + field.replace("_", "-")
+
+
 def csv_arg(text: str) -> list[str]:
     """``"a, b,,c"`` -> ``["a", "b", "c"]``."""
     return [t.strip() for t in str(text).split(",") if t.strip()]

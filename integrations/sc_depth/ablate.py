@@ -538,16 +538,18 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
 
 
 def eval_protocol(args: argparse.Namespace) -> dict:
-    """What this command's evals would record in ``metrics.json``'s ``protocol`` for its eval options."""
-    from ..world.layout import read_split
+    """What this command's evals would record in ``metrics.json``'s ``protocol`` (they run without
+    --garg-crop)."""
+    from ..args import csv_arg, length_list_arg
+    from .evaluate import eval_protocol as protocol
 
-    return {"align": args.align, "vo_lengths": [int(n) for n in args.vo_lengths.split(",")],
-            "sequences": [s.strip() for s in args.eval_sequences.split(",") if s.strip()] if args.eval_sequences
-            else read_split(args.data, "test", required=True)}
+    return protocol(args.data, csv_arg(args.eval_sequences) if args.eval_sequences else None,
+                    length_list_arg(args.vo_lengths), args.align, garg_crop=False)
 
 
 def evaluated_differences(job: Job, want: dict) -> dict:
-    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``; ``want``: :func:`eval_protocol`)
+    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``, and no ``--garg-crop``;
+    ``want``: :func:`eval_protocol`)
     in which a finished run's ``metrics.json`` differs ({} when it records none of them: an older eval)."""
     protocol = read_json(job.folder / "eval" / "metrics.json").get("protocol") or {}
     return {k: (protocol[k], v) for k, v in want.items() if k in protocol and protocol[k] != v}

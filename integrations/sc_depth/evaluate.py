@@ -126,6 +126,13 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
     return depth_metrics(list(gts), list(preds), min_depth=1e-3, max_depth=80.0, garg_crop=garg_crop)
 
 
+def eval_protocol(data: str | Path, sequences: list[str] | None, vo_lengths, align: str, garg_crop: bool) -> dict:
+    """What an evaluation with these options records in ``metrics.json``'s ``protocol`` (the sequences:
+    the given ones, else the names in test.txt); the ablation runner compares finished runs with it."""
+    return {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
+            "sequences": list(sequences or read_split(data, "test", required=True))}
+
+
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, size: tuple[int, int] | None = None,
              garg_crop: bool = False, device: str = "cpu", picture_frames: int = 4, align: str = "scale",
@@ -143,7 +150,8 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
         except (TypeError, ValueError) as e:
             raise ValueError(f"{ckpt_path}: its options say size {size!r} ({e}); pass --size HxW") from None
     size = tuple(size)
-    names = sequences or read_split(data, "test", required=True)
+    protocol = eval_protocol(data, sequences, vo_lengths, align, garg_crop)
+    names = protocol["sequences"]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     all_gt, all_pred, odometry = [], [], {}
@@ -165,8 +173,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
             odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths, align)
     result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry,
               "tta": {"n": tta, "aug": tta_aug} if tta > 1 else None,
-              "protocol": {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
-                           "sequences": list(names)}}
+              "protocol": protocol}
     write_json(out / "metrics.json", result)  # atomic: a stopped eval leaves no half file
     return result
 

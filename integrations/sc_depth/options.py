@@ -17,7 +17,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import check_size, csv_arg, shown_default, size_arg, yes_no_arg
+from ..args import check_size, csv_arg, flag_name, shown_default, size_arg, yes_no_arg
 from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
@@ -146,10 +146,6 @@ def resumable_options() -> frozenset[str]:
     return frozenset(f.name for f in fields(TrainOptions) if f.metadata.get("resumable"))
 
 
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 def _shown(value: Any, meta: dict) -> str:
     """A default as a user would type it (:func:`~integrations.args.shown_default`), or the field's
     own ``shown`` text where it has one (a switch that is off, an option whose default is computed)."""
@@ -249,11 +245,11 @@ def options_parser(cls: type, prog: str, description: str, defaults: dict | None
         default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
         shown = "required" if m.get("shown") == "required" else f"default: {_shown(default, m)}"
         kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} ({shown})")
-        flag = m["flag"] or _flag(f.name)
+        flag = m["flag"] or flag_name(f.name)
         if m["action"] in ("store_true", "store_false") and f.name != "resume":
             # both ways, --X and --no-X: a switch that --config turned on (or off) can be turned back
-            p.add_argument(flag.replace("--no-", "--", 1), action=argparse.BooleanOptionalAction, **kw)
-            p._actions[-1].help = kw["help"]  # not BooleanOptionalAction's own "(default: True)" suffix
+            switch = p.add_argument(flag.replace("--no-", "--", 1), action=argparse.BooleanOptionalAction, **kw)
+            switch.help = kw["help"]  # not BooleanOptionalAction's own "(default: True)" suffix
             continue
         if m["action"]:
             kw["action"] = m["action"]
@@ -273,7 +269,7 @@ def range_problems(opts: Any) -> list[str]:
         v, m = getattr(opts, f.name), f.metadata
         if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
-        flag = m["flag"] or _flag(f.name)
+        flag = m["flag"] or flag_name(f.name)
         if isinstance(v, float) and not math.isfinite(v):  # NaN passes every comparison below, inf the upper ones
             problems.append(f"{flag} must be a finite number, got {v}")
             continue

@@ -22,6 +22,8 @@ from typing import IO, Any
 
 import torch
 
+from ..args import flag_name
+
 __all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "checkpoint_layers", "check_optimizer_state",
            "load_optimizer_state", "read_json", "write_json", "rng_states", "set_rng_states", "cuda_rng_states",
            "set_cuda_rng_states", "CsvLog", "read_log", "last_step",
@@ -315,7 +317,7 @@ def best_on_this_validation(best: float, saved: dict, options: dict, defaults: d
                if k in options and jsonish(saved.get(k, defaults.get(k))) != jsonish(options[k])]
     if not changed or best == float("inf"):
         return best
-    flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+    flags = ", ".join(map(flag_name, changed))
     print(f"{path}: {flags} changed on --resume, so the best validation so far ({best:.5g}) was measured on "
           "other frames: the next validation starts best.pt afresh", file=sys.stderr)
     return float("inf")

@@ -1,13 +1,16 @@
 """The outputs every visual-odometry evaluation writes, whatever made the trajectory.
 
 SC-Depth's eval (:mod:`integrations.sc_depth.evaluate`), DeepVO's (:mod:`integrations.deepvo`) and the
-geometric VO's (:mod:`integrations.geometric_vo`) write the same files, so one reader compares them:
+geometric VO's (:mod:`integrations.geometric_vo`) write the same trajectory files and the same
+``"odometry"`` entry, so one reader compares them:
 
 - ``EVAL/<seq>.txt``: the predicted camera-to-world trajectory in KITTI format, chained from frame 0
   (unaligned; readable by evo and :func:`integrations.sc_depth.metrics.read_kitti_poses`);
-- ``EVAL/metrics.json``: ``{"odometry": {"<seq>": {...}}, "align": "<first>", "odometry_by_align":
-  {"<align>": {"<seq>": {...}}}, ...}``; ``"odometry"`` holds the first alignment asked for, with the
-  keys of :func:`~integrations.sc_depth.metrics.odometry_metrics` (t_rel, r_rel, ate, rpe_t, rpe_r, ...);
+- ``EVAL/metrics.json``: ``{"odometry": {"<seq>": {...}}, ...}`` with the keys of
+  :func:`~integrations.sc_depth.metrics.odometry_metrics` (t_rel, r_rel, ate, rpe_t, rpe_r, ...) under
+  the first alignment asked for. The baselines (:func:`write_outputs`) also write
+  ``"align": "<first>"`` and ``"odometry_by_align": {"<align>": {"<seq>": {...}}}``; SC-Depth's eval
+  writes its depth metrics beside them and records its alignment in ``"protocol"``;
 - ``EVAL/trajectory_<seq>.png``: the top view against the ground truth, under the first alignment.
 
 The metrics are SC-Depth's own functions (KITTI devkit drift, Umeyama alignment), imported, not copied.

@@ -238,6 +238,27 @@ def test_odometry_perfect_prediction(align):
     assert m["n_segments"] > 100
 
 
+def test_odometry_perfect_prediction_through_float32_steps_scores_no_drift():
+    # A pose network's steps are float32: their rotations are orthonormal to ~1e-7 only. The rigid
+    # shortcut inverse [R^T, -R^T t] and the arccos of the trace turned that rounding into 0.5 deg /
+    # 100 m of r_rel and 0.1 deg of rpe_r for a prediction equal to the ground truth.
+    gt = curvy(500, seed=1)
+    rel32 = relative_poses(gt).astype(np.float32).astype(np.float64)
+    pred = chain_relative_poses(rel32)
+    assert np.abs(pred[-1, :3, :3].T @ pred[-1, :3, :3] - np.eye(3)).max() > 1e-8  # not orthonormal
+    m = odometry_metrics(gt, pred, lengths=(50, 100, 200), align="none")
+    assert m["r_rel"] < 1e-3 and m["rpe_r"] < 1e-4 and m["rpe_r_mean"] < 1e-4
+    assert m["t_rel"] < 1e-3
+
+
+@pytest.mark.parametrize("angle", [1e-7, 1e-4, 0.3, 2.0, 3.1])
+def test_rotation_angle_is_accurate_near_zero_and_pi(angle):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    r = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k  # Rodrigues
+    assert M._rotation_angle(pose(r)[None])[0] == pytest.approx(angle, rel=1e-9)
+
+
 def test_odometry_matches_literal_devkit_loop():
     gt = curvy(600, seed=3)
     rng = np.random.default_rng(4)

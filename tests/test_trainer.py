@@ -421,6 +421,23 @@ def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
     assert np.allclose(poses[:, 2, 3], [0, 1, 2, 3, 4])
 
 
+
+def test_eval_builds_the_pose_nets_rotations_in_float64():
+    """The chained trajectory's rotations stay orthonormal to float64 rounding (a float32 R is
+    orthonormal to ~1e-7, which the rotation metrics read as drift)."""
+    class Depth(torch.nn.Module):
+        def forward(self, x):
+            return [torch.ones(x.shape[0], 1, *x.shape[-2:])]
+
+    class Pose(torch.nn.Module):
+        def forward(self, a, b):
+            return torch.tensor([0.1, 0.0, -1.0, 0.013, 0.031, -0.007]).repeat(a.shape[0], 1)
+
+    frames = [{"image": torch.rand(3, 64, 64)} for _ in range(40)]
+    _, poses = ev.predict_sequence(Depth(), Pose(), frames, torch.device("cpu"), batch=7)
+    r = poses[:, :3, :3]
+    assert np.abs(np.swapaxes(r, 1, 2) @ r - np.eye(3)).max() < 1e-12
+
 # ---------------------------------------------------------------- DDP
 
 

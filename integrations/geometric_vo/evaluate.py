@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--align", type=align_list_arg, default=("scale", "7dof"), metavar="A,B",
                    help="trajectory alignments (scale, 7dof; none and 6dof make no sense without scale), the first "
                         "one in metrics.json's 'odometry' and the pictures")
-    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="resize the frames (default: as stored)")
+    p.add_argument("--size", type=size_arg, default=None, metavar="HxW",
+                   help="resize the frames to HxW, multiples of 32 as the learned methods take (default: as stored)")
     p.add_argument("--features", choices=FEATURES, default=d.features, help="corner detector")
     p.add_argument("--max-features", type=int, default=d.max_features, metavar="N", help="corners per frame")
     p.add_argument("--ransac-threshold", type=float, default=d.ransac_threshold, metavar="PX",

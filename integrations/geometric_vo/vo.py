@@ -94,7 +94,8 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def detect(gray: np.ndarray, s: VOSettings) -> np.ndarray:
-    """(M, 2) float32 corner positions, strongest first, at least ``min_distance`` apart."""
+    """(M, 2) float32 corner positions, strongest first, more than ``min_distance`` apart (in rounded
+    pixels along x or y: each taken corner blocks the square of radius ``min_distance`` around it)."""
     if s.features == "fast":
         kps = cv2.FastFeatureDetector_create(threshold=s.fast_threshold, nonmaxSuppression=True).detect(gray)
     else:

@@ -85,7 +85,7 @@ def predict_sequence(depth_net, pose_net, frames: FrameDataset, device: torch.de
         depths.append(predict_depth(depth_net, images, tta, tta_aug, generator).cpu().numpy())
         seq = images if prev is None else torch.cat([prev, images])
         if seq.shape[0] > 1:
-            t = pose_vec2mat(pose_net(seq[:-1], seq[1:])).double().cpu()
+            t = pose_vec2mat(pose_net(seq[:-1], seq[1:]).double()).cpu()  # R from float64 angles: orthonormal
             four = torch.eye(4, dtype=torch.float64).repeat(t.shape[0], 1, 1)
             four[:, :3, :] = t
             rel.append(torch.linalg.inv(four).numpy())

@@ -208,20 +208,24 @@ def _check_poses(name: str, poses: Any, min_frames: int = 1) -> np.ndarray:
     return arr.copy()
 
 
-def _inv_rigid(poses: np.ndarray) -> np.ndarray:
-    """Inverse of (..., 4, 4) rigid transforms [R t; 0 1] -> [R^T -R^T t; 0 1]."""
-    rt = np.swapaxes(poses[..., :3, :3], -1, -2)
-    out = np.zeros_like(poses)
-    out[..., :3, :3] = rt
-    out[..., :3, 3] = -(rt @ poses[..., :3, 3:4])[..., 0]
-    out[..., 3, 3] = 1.0
-    return out
+def _inverse(poses: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) transforms, by ``np.linalg.inv`` as the KITTI devkit inverts them.
+
+    Not the rigid shortcut [R^T -R^T t]: that is the inverse only of an exactly orthonormal R, and a
+    pose file's R is orthonormal to its rounding (7 digits, or float32 products of a pose network),
+    which the arccos of the rotation angle used to turn into degrees of spurious drift.
+    """
+    return np.linalg.inv(poses)
 
 
 def _rotation_angle(poses: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad) of (..., 4, 4) transforms: arccos(clip((trace R - 1) / 2)), as the devkit."""
-    tr = np.trace(poses[..., :3, :3], axis1=-2, axis2=-1)
-    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+    """Rotation angle (rad) of (..., 4, 4) transforms, the devkit's arccos((trace R - 1) / 2) computed
+    as atan2(|vee(R - R^T)| / 2, (trace R - 1) / 2): the same angle for a rotation, but accurate near 0,
+    where the arccos turns a rounding error e of the trace into an angle of sqrt(e) (1e-7 -> 0.02 deg)."""
+    r = poses[..., :3, :3]
+    tr = np.trace(r, axis1=-2, axis2=-1)
+    vee = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
+    return np.arctan2(0.5 * np.linalg.norm(vee, axis=-1), 0.5 * (tr - 1.0))
 
 
 def relative_poses(poses: np.ndarray) -> np.ndarray:
@@ -234,7 +238,7 @@ def relative_poses(poses: np.ndarray) -> np.ndarray:
         (N-1, 4, 4) float64 relative poses T_i_{i+1}.
     """
     p = _check_poses("relative_poses: poses", poses, min_frames=2)
-    return _inv_rigid(p[:-1]) @ p[1:]
+    return _inverse(p[:-1]) @ p[1:]
 
 
 def chain_relative_poses(rel: np.ndarray) -> np.ndarray:
@@ -348,7 +352,7 @@ def from_first_pose(poses: np.ndarray) -> np.ndarray:
     """Camera-to-world poses re-expressed relative to the first one, ``inv(P_0) @ P_i`` (the first
     becomes the identity, as KITTI's ground truth starts); (N, 4, 4)."""
     poses = _check_poses("from_first_pose", poses)
-    return _inv_rigid(poses[0]) @ poses
+    return _inverse(poses[0]) @ poses
 
 
 def align_trajectory(gt: np.ndarray, pred: np.ndarray, align: str = "scale") -> tuple[np.ndarray, float]:
@@ -459,7 +463,7 @@ def odometry_metrics(
         raise ValueError(
             f"odometry_metrics: no segment fits: the gt trajectory is {path:.3f} m long ({gt.shape[0]} frames) "
             f"but the smallest of lengths={tuple(lens.tolist())} is {lens.min():g} m; pass shorter lengths "
-            f"(--vo-lengths), none over {path:.3f} m, or evaluate a longer sequence")
+            f"(--vo-lengths), each shorter than {path:.3f} m, or evaluate a longer sequence")
     seg_err = _rel_error(gt, pred, first, last)
     pair_err = _rel_error(gt, pred, np.arange(gt.shape[0] - 1), np.arange(1, gt.shape[0]))
     t_pair = np.linalg.norm(pair_err[:, :3, 3], axis=1)
@@ -479,9 +483,9 @@ def odometry_metrics(
 
 def _rel_error(gt: np.ndarray, pred: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """(K, 4, 4) error poses ``inv(inv(gt_i) gt_j) @ (inv(pred_i) pred_j)`` for index arrays i, j."""
-    d_gt = _inv_rigid(gt[i]) @ gt[j]
-    d_pred = _inv_rigid(pred[i]) @ pred[j]
-    return _inv_rigid(d_gt) @ d_pred
+    d_gt = _inverse(gt[i]) @ gt[j]
+    d_pred = _inverse(pred[i]) @ pred[j]
+    return _inverse(d_gt) @ d_pred
 
 
 # ----------------------------------------------------------------------------------------------- plots

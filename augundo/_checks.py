@@ -15,6 +15,8 @@ def _tensor(name: str, x: object) -> torch.Tensor:
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {x.dtype}")
+    if x.is_meta:
+        raise ValueError(f"{name} is on the meta device, which holds no values to augment")
     return x
 
 

@@ -356,13 +356,31 @@ def _clamp_(image: torch.Tensor, factor: torch.Tensor, low: bool = True) -> torc
     clamp then gives the same numbers for one pass less."""
     if bool((factor <= 1.0).all()):
         return image
+    if tracked(image):
+        return image.clamp(0.0, 1.0) if low else image.clamp(max=1.0)
     return image.clamp_(0.0, 1.0) if low else image.clamp_(max=1.0)
+
+
+def tracked(image: torch.Tensor) -> bool:
+    """Does autograd record ops on ``image``? Then the colour kernels work out of place (autograd
+    refuses ``out=``, and the hue's max and min save their input) and return a new tensor, and
+    :class:`~augundo.transforms.ColourTransform` gathers and scatters out of place: slower, the same
+    formulas (float rounding)."""
+    return image.requires_grad and torch.is_grad_enabled()
+
+
+def _blend_(image: torch.Tensor, target: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """``clamp(lerp(target, image, factor), 0, 1)`` into ``image``: one fused ``lerp`` pass."""
+    weight = per_sample(factor, image)
+    blend = torch.lerp(target, image, weight) if tracked(image) else torch.lerp(target, image, weight, out=image)
+    return _clamp_(blend, factor)
 
 
 def brightness_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     """``clamp(f x, 0, 1)`` (adjust_brightness). ``factor`` (B,) >= 0; image in [0, 1], so only the
     upper bound can be crossed."""
-    return _clamp_(image.mul_(per_sample(factor, image)), factor, low=False)
+    f = per_sample(factor, image)
+    return _clamp_(image * f if tracked(image) else image.mul_(f), factor, low=False)
 
 
 def contrast_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
@@ -370,7 +388,7 @@ def contrast_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     as it is at this point of the chain. ``factor`` (B,) >= 0. One fused ``lerp`` pass."""
     mean = image.mean(dim=(2, 3)) @ gray_weights(image.dtype).to(image.device)  # (B,) = mean of gray
     target = mean[:, None, None, None].expand_as(image)
-    return _clamp_(torch.lerp(target, image, per_sample(factor, image), out=image), factor)
+    return _blend_(image, target, factor)
 
 
 def saturation_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
@@ -378,7 +396,7 @@ def saturation_(image: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
     r, g, b = image.unbind(1)
     gray = (r * GRAY_WEIGHTS[0]).add_(g, alpha=GRAY_WEIGHTS[1]).add_(b, alpha=GRAY_WEIGHTS[2])  # rgb_to_grayscale
     target = gray.unsqueeze(1).expand_as(image)
-    return _clamp_(torch.lerp(target, image, per_sample(factor, image), out=image), factor)
+    return _blend_(image, target, factor)
 
 
 # Elements per plane in one block of the hue kernel (all samples of the block together): its ~45
@@ -402,6 +420,8 @@ def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     """
     b, c, h, w = image.shape
     six_shift = per_sample(6 * shift, image)[:, 0]  # (B,1,1)
+    if tracked(image):
+        return _hue_tracked(image, six_shift)
     n = h * w
     step = n if image.device.type != "cpu" else min(n, max(1024, HUE_BLOCK // b))  # pixels per block
     work = image if image.is_contiguous() else image.contiguous()  # blocks are slices of the flat planes
@@ -413,6 +433,24 @@ def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     if work is not image:
         image.copy_(work)
     return image
+
+
+def _hue_tracked(image: torch.Tensor, six_shift: torch.Tensor) -> torch.Tensor:
+    """:func:`_hue_block`'s formula out of place, for an image that autograd watches."""
+    r, g, b = image.unbind(1)
+    high, low = image.amax(1), image.amin(1)
+    delta = high - low
+    is_r = (r == high).to(image.dtype)
+    is_g = ((g == high).to(image.dtype) - is_r).clamp(min=0.0)
+    is_b = 1.0 - is_r - is_g
+    hue = ((g - b) * is_r + (b - r + 2.0 * delta) * is_g + (r - g + 4.0 * delta) * is_b)
+    hue = hue / delta.clamp(min=torch.finfo(image.dtype).tiny) + six_shift
+    out = []
+    for n in (0.0, 4.0, 2.0):
+        k = hue + n
+        k = ((k - 6.0 * torch.floor(k * (1.0 / 6.0)) - 3.0).abs() - 1.0).clamp(0.0, 1.0)
+        out.append(low + delta * k)
+    return torch.stack(out, 1)
 
 
 def _hue_block(image: torch.Tensor, six_shift: torch.Tensor, buffers: torch.Tensor) -> None:

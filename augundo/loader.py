@@ -86,6 +86,8 @@ class wrap:  # noqa: N801 - a function-like iterable, named as the issue's API
             self.device = torch.device(device) if device is not None else None
             if self.device is not None:
                 torch.empty(0, device=self.device)  # a device this build or machine lacks fails here, not at batch 1
+                if self.device.type == "meta":
+                    raise RuntimeError("the meta device holds no values to augment")
         except (RuntimeError, TypeError, AssertionError) as e:
             raise ValueError(f"device must be a torch device like 'cpu' or 'cuda:0' that this machine has, "
                              f"got {device!r} ({e})") from None

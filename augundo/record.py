@@ -258,7 +258,7 @@ class Record:
 
     def _check_spatial(self, name: str, x: object, floating: bool = True) -> None:
         if not isinstance(x, torch.Tensor) or (floating and not x.is_floating_point()):
-            raise TypeError(f"{name} must be a floating-point torch.Tensor, got {type(x).__name__}"
+            raise TypeError(f"{name} must be a {'floating-point ' if floating else ''}torch.Tensor, got {type(x).__name__}"
                             + (f" of {x.dtype}" if isinstance(x, torch.Tensor) else ""))
         if x.ndim != 4:
             raise ValueError(f"{name} must be (B,C,h,w), got shape {tuple(x.shape)}")

@@ -199,12 +199,19 @@ class ColourTransform(ImageTransform):
     """
 
     def kernel(self, image: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-        """In place on ``image`` (B,3,H,W), one value (B,) per sample; returns ``image``."""
+        """In place on ``image`` (B,3,H,W), one value (B,) per sample; returns ``image`` (a new
+        tensor instead when autograd watches ``image``: :func:`augundo._functional.tracked`)."""
         raise NotImplementedError
 
     def apply(self, image, params, inplace=False):
-        out = image if inplace and image.is_contiguous() else image.clone(memory_format=torch.contiguous_format)
         applied, value = params["applied"], params[self.param]
+        if Fn.tracked(image):  # autograd watches: the kernels return new tensors, nothing in place
+            if bool(applied.all()):
+                return self.kernel(image, value)
+            idx = applied.nonzero().squeeze(1)
+            ix = idx.to(image.device)
+            return image.index_copy(0, ix, self.kernel(image.index_select(0, ix), value[idx]))
+        out = image if inplace and image.is_contiguous() else image.clone(memory_format=torch.contiguous_format)
         if bool(applied.all()):
             return self.kernel(out, value)
         idx = applied.nonzero().squeeze(1)

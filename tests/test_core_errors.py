@@ -332,6 +332,19 @@ def test_wrap_with_a_bad_device_names_device() -> None:
     raises_naming("device", augundo.wrap, [], augundo.preset("standard"), device="gpu")
 
 
+
+def test_the_meta_device_is_refused_with_its_name() -> None:
+    """Meta tensors hold no values: refused at the wrap and at the call, not in a deep .item()."""
+    raises_naming("meta", augundo.wrap, [], augundo.preset("standard"), device="meta")
+    raises_naming(re.compile("image is on the meta device"), PIPE, {"image": torch.empty(B, 3, H, W, device="meta")},
+                  generator=0)
+
+
+def test_apply_of_a_label_that_is_no_tensor_does_not_ask_for_floats() -> None:
+    _, record = PIPE(batch(), generator=0)
+    with pytest.raises(TypeError, match=r"^tensor must be a torch.Tensor, got list$"):
+        record.apply([1, 2], "label")
+
 # --------------------------------------------------------------------------- second pass: values shown, numpy scalars
 
 

@@ -183,6 +183,25 @@ def test_hue_only_touches_applied_samples() -> None:
     assert bool(((out["image"][applied] - x[applied]).abs().amax(dim=(1, 2, 3)) > 0.01).all())
 
 
+@pytest.mark.parametrize("make", [partial(Brightness, p=1.0), partial(Contrast, p=1.0), partial(Saturation, p=1.0),
+                                  partial(Hue, p=1.0), partial(Hue, p=0.5), partial(Gamma, p=1.0),
+                                  lambda: augundo.preset("kitti-mono")])
+def test_colour_ops_on_an_image_that_requires_grad(make) -> None:
+    """An image that autograd watches gets the same numbers (the kernels' out= and in-place forms
+    are refused by autograd: Contrast, Saturation and Hue used to raise, depending on the draws)."""
+    x = torch.rand(4, 3, 16, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    pipe = make()
+    pipe = pipe if isinstance(pipe, augundo.Pipeline) else augundo.Pipeline([pipe])
+    for seed in range(4):
+        plain, _ = pipe({"image": x}, generator=seed)
+        leaf = x.clone().requires_grad_(True)
+        out, _ = pipe({"image": leaf}, generator=seed)
+        assert torch.allclose(out["image"], plain["image"], atol=1e-12)
+        out["image"].sum().backward()
+        assert leaf.grad is not None and bool(torch.isfinite(leaf.grad).all())
+        assert not leaf.grad.eq(0).all() or pipe.transforms[0].p < 1
+
+
 # torchvision's definitions on float images, written out (torchvision itself does not install here)
 def tv_brightness(x, f):
     return (f * x).clamp(0, 1)

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from .sc_depth.runfiles import CsvLog
+from .sc_depth.runfiles import CsvLog, read_checkpoint
 
 __all__ = ["TrainLoop", "generator_seed"]
 
@@ -92,6 +92,8 @@ class TrainLoop:
             self.load(self.out / "last.pt")
             log.truncate_after(self.step)
             val_log.truncate_after(self.step)
+            if writer:
+                self._drop_later_best()
         else:
             log.start()
             val_log.start()
@@ -122,6 +124,24 @@ class TrainLoop:
         if bar is not None:
             bar.close()
         return self.out
+
+    def _drop_later_best(self) -> None:
+        """Remove a best.pt of a step after last.pt's. A run stopped between a better validation and its
+        next checkpoint leaves one; the resumed run redoes that step (and writes best.pt again if it is
+        still better), but with another ``--val-every`` or a shorter ``--steps`` it may never reach it,
+        and best.pt would hold weights of a step that the logs, cut at last.pt's step, no longer show."""
+        path = self.out / "best.pt"
+        if not path.exists():
+            return
+        try:
+            step = read_checkpoint(path, ()).get("step")
+        except (ValueError, FileNotFoundError):
+            return  # a damaged best.pt: eval names it
+        if isinstance(step, int) and step > self.step:
+            path.unlink()
+            print(f"{path}: from step {step}, after last.pt's step {self.step}, which this run resumes from: "
+                  f"removed (a validation that beats the best before that step, {self.best:.5g}, writes it again; "
+                  "until then eval takes last.pt)", file=sys.stderr)
 
     def _validation(self, val_log: CsvLog, bar) -> None:
         """Validate; a better result is the new ``best`` and best.pt; one val.csv row (its ``best``

@@ -361,8 +361,10 @@ def test_damaged_runs_wrong_widths_and_devices_are_one_line(tiny_world, tmp_path
     torch.save(ckpt, run / "last.pt")
     with pytest.raises(ValueError, match="last.pt: its RNG states or step counters cannot be restored"):
         train(opts(tiny_world, run, steps=2, resume=True))
-    with pytest.raises(ValueError, match="no entry matches"):  # another width: only counters and the head fit
+    with pytest.raises(ValueError, match="cnn.0.0.weight is .* here: a network of another --width"):
         DeepVOTrainer(opts(tiny_world, tmp_path / "w", width=0.25, pretrained=str(good)))
+    with pytest.raises(ValueError, match="another --width"):  # the same LSTM size: its recurrent weights fit
+        DeepVOTrainer(opts(tiny_world, tmp_path / "w2", width=0.25, hidden=125, pretrained=str(good)))
     base = ["eval", "--data", str(tiny_world), "--checkpoint", str(good)]
     (tmp_path / "afile").write_text("")
     assert cli(base + ["--out", str(tmp_path / "afile")]) == 1  # was a FileExistsError traceback
@@ -371,3 +373,21 @@ def test_damaged_runs_wrong_widths_and_devices_are_one_line(tiny_world, tmp_path
     if not torch.cuda.is_available():
         assert cli(base + ["--out", str(tmp_path / "e"), "--device", "cuda"]) == 1  # was an AssertionError
         assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_resume_removes_a_best_pt_from_after_last_pt(tiny_world, tmp_path, capsys):
+    """A run stopped between a better validation and its next checkpoint: the resume cuts the logs at
+    last.pt's step, so a best.pt of a later step (which another --steps may never reach) goes too."""
+    run = tmp_path / "r"
+    train(opts(tiny_world, run, steps=2))
+    best = torch.load(run / "best.pt", weights_only=False)
+    best["step"] = 9  # as if written at a step after last.pt's
+    torch.save(best, run / "best.pt")
+    capsys.readouterr()
+    train(opts(tiny_world, run, steps=3, resume=True))  # no validation at step 3
+    assert not (run / "best.pt").exists()
+    assert "from step 9, after last.pt's step 2" in capsys.readouterr().err
+    best["step"] = 2  # one of last.pt's step or before stays
+    torch.save(best, run / "best.pt")
+    train(opts(tiny_world, run, steps=3, resume=True))
+    assert (run / "best.pt").exists()

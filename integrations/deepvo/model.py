@@ -96,7 +96,11 @@ class DeepVO(nn.Module):
         self._init(mean_pose)
 
     def _init(self, mean_pose: Tensor | None) -> None:
-        """Kaiming convolutions, LSTM forget-gate bias 1 (as DeepVO-pytorch), a small head starting at the mean pose.
+        """Kaiming convolutions, LSTM forget-gate biases 1, a small head starting at the mean pose.
+
+        PyTorch's LSTM adds two biases (``bias_ih`` and ``bias_hh``), and both forget-gate parts are set to
+        1, so the effective forget bias is 2 (DeepVO-pytorch sets 1 in total; DeepVO's paper says nothing).
+        Kept so: every DeepVO number in docs/RESULTS.md was trained with it.
 
         The head's bias starts at the training labels' mean motion (about 1 m forward a frame here) and its
         weights at a tenth of PyTorch's default: with Adagrad at 0.001 (steps of about lr each) a zero bias
@@ -153,6 +157,12 @@ def load_weights(net: DeepVO, path: str) -> list[str]:
               if k in own and k != "mean_rgb" and isinstance(v, Tensor) and v.shape == own[k].shape}
     # counters and the output bias match any width; alone they are not weights worth loading (the head's
     # bias would also replace the mean-pose initialisation with another run's)
+    other = [k for k, v in state.items() if k.startswith("cnn.") and k in own and isinstance(v, Tensor)
+             and v.shape != own[k].shape]
+    if other:  # the LSTM's recurrent weights and the head could still match: refuse the whole file
+        k = other[0]
+        raise ValueError(f"--pretrained {path}: {k} is {tuple(state[k].shape)} in the file but {tuple(own[k].shape)} "
+                         f"here: a network of another --width")
     if not [k for k in picked if not k.endswith("num_batches_tracked") and not k.startswith("head.")]:
         raise ValueError(f"--pretrained {path}: no entry matches a DeepVO parameter by name and shape "
                          f"(expected names like cnn.0.0.weight {tuple(own['cnn.0.0.weight'].shape)})")

@@ -12,7 +12,7 @@ from integrations.sc_depth import export as ex
 from integrations.sc_depth.evaluate import load_networks
 from integrations.sc_depth.model.networks import DispResNet
 from integrations.sc_depth.options import TrainOptions, parse_train
-from integrations.sc_depth.pruning import pattern_ok
+from integrations.sc_depth.pruning import check_prune_options, pattern_ok
 from integrations.sc_depth.pruning.shrink import build_networks
 from integrations.sc_depth.trainer import Trainer, train
 
@@ -166,6 +166,21 @@ def test_a_resume_with_other_steps_keeps_the_planned_phases(runs, tmp_path, monk
     assert [r["step"] for r in rows] == [str(i) for i in range(1, 7)]
     assert [i + 1 for i, r in enumerate(rows) if r["admm_gap"]] == [4]
     assert torch.load(run / "last.pt", weights_only=False)["pruning"]["phase"] == "finetune"
+
+
+def test_a_resume_may_end_the_run_before_admm_plus_finetune_steps(runs, tmp_path, monkeypatch, capsys):
+    """Planned (--steps 4, from --init): ADMM 1-2, hard pruning after 2, fine-tuning 3-4. Stopped after
+    step 2; --steps 3 ends the run after its hard pruning, which the docs allow (it was refused by the
+    fresh run's rule --steps >= --admm-steps + --finetune-steps)."""
+    kw = dict(prune="filter", admm_steps=2, finetune_steps=2, admm_every=1, checkpoint_every=1,
+              prune_nets=["depth"], init=str(runs["dense"]))
+    run = tmp_path / "run"
+    _interrupt(monkeypatch, runs["world"], run, (3,), steps=4, **kw)
+    train(opts(runs["world"], run, resume=True, steps=3, **kw))
+    assert [r["step"] for r in read_log(run)] == ["1", "2", "3"]
+    assert torch.load(run / "last.pt", weights_only=False)["pruning"]["phase"] == "finetune"
+    assert check_prune_options(opts(runs["world"], run, resume=True, steps=3, **kw)) == []
+    assert check_prune_options(opts(runs["world"], run, steps=3, **kw))  # a fresh run keeps the rule
 
 
 def test_a_resume_does_not_need_the_init_run_any_more(runs, tmp_path, monkeypatch):

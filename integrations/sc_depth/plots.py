@@ -183,7 +183,7 @@ def plot_pruning(path: str | PathLike[str], runs: Mapping[str, str | PathLike[st
     top, bottom = fig.subfigures(2, 1, height_ratios=(1.15, 1.0))
     left, right = bottom.subfigures(1, 2)
     ax = top.add_subplot()
-    names = list(next(iter(reports.values()))["layers"])
+    names = list(dict.fromkeys(n for r in reports.values() for n in r["layers"]))  # every run's, in order
     for label, r in reports.items():
         ys = [r["layers"].get(n, {}).get("sparsity", math.nan) for n in names]
         ax.plot(range(len(names)), ys, "o-", ms=4, lw=1, label=f"{label} (total {r['total']['sparsity']:.3f})")
@@ -217,7 +217,7 @@ def plot_pruning(path: str | PathLike[str], runs: Mapping[str, str | PathLike[st
             cell.set_title(f"{100 * use[i] / max(use.sum(), 1):.1f}%", fontsize=8)
             cell.set_xticks([])
             cell.set_yticks([])
-        right.suptitle(f"{label}: the pattern library (black: kept)\nand the share of kernels that keep each", fontsize=10)
+        right.suptitle(f"{label}: the pattern library (black: kept)\nand the share of the kept kernels that use each", fontsize=10)
     else:
         right.text(0.5, 0.5, "no pattern run among these", ha="center", va="center", fontsize=9)
     if title:

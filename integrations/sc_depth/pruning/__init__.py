@@ -35,7 +35,8 @@ def check_prune_options(opts) -> list[str]:
         problems.append(f"--patterns must be in 1..56 (4-entry patterns with the centre: C(8,3) = 56), got {opts.patterns}")
     if not 0.0 <= opts.connectivity < 1.0:
         problems.append(f"--connectivity must be in [0, 1), got {opts.connectivity}")
-    if opts.prune != "none" and opts.steps < opts.admm_steps + opts.finetune_steps:
+    if opts.prune != "none" and not opts.resume and opts.steps < opts.admm_steps + opts.finetune_steps:
+        # (on --resume the phases are the checkpoint's: the Pruner checks --steps against its hard pruning)
         problems.append(f"--steps {opts.steps} must be >= --admm-steps {opts.admm_steps} + --finetune-steps "
                         f"{opts.finetune_steps} = {opts.admm_steps + opts.finetune_steps} (--steps is the run's total: "
                         "dense, then ADMM, then fine-tuning)")
@@ -51,4 +52,5 @@ def build_pruner(opts, nets: dict[str, nn.Module], optimizer, out: Path | None, 
     chosen = {k: v for k, v in nets.items() if k in opts.prune_nets}
     return Pruner(chosen, opts.prune, steps=opts.steps, admm_steps=opts.admm_steps, finetune_steps=opts.finetune_steps,
                   sparsity=opts.sparsity, patterns=opts.patterns, connectivity=opts.connectivity, rho=opts.rho,
-                  rho_growth=opts.rho_growth, admm_every=opts.admm_every, optimizer=optimizer, out=out, writer=writer)
+                  rho_growth=opts.rho_growth, admm_every=opts.admm_every, optimizer=optimizer, out=out, writer=writer,
+                  resume=opts.resume)

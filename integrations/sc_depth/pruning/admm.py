@@ -54,6 +54,8 @@ class Pruner:
         patterns: size of the pattern library.
         connectivity: fraction of kernels pattern+connectivity removes.
         rho, rho_growth, admm_every: the ADMM penalty and its schedule (``admm_every`` 0: A // 8, >= 1).
+        resume: the pruning state comes from a checkpoint (:meth:`load_state_dict`), whose phases were
+            fixed when the run started; ``steps`` then only has to reach its hard pruning, checked there.
         optimizer: the run's optimiser (its moments are masked in fine-tuning).
         out: the run folder for ``sparsity.json`` (None: not written); ``writer``: this process writes.
     """
@@ -61,10 +63,11 @@ class Pruner:
     def __init__(self, nets: dict[str, nn.Module], method: str = "none", *, steps: int = 0, admm_steps: int = 0,
                  finetune_steps: int = 0, sparsity: float = 0.556, patterns: int = 8, connectivity: float = 0.25,
                  rho: float = 1e-2, rho_growth: float = 1.5, admm_every: int = 0,
-                 optimizer: torch.optim.Optimizer | None = None, out: Path | None = None, writer: bool = True) -> None:
+                 optimizer: torch.optim.Optimizer | None = None, out: Path | None = None, writer: bool = True,
+                 resume: bool = False) -> None:
         if method not in METHODS:
             raise ValueError(f"--prune must be one of {', '.join(METHODS)}, got {method!r}")
-        if method != "none" and steps < admm_steps + finetune_steps:
+        if method != "none" and not resume and steps < admm_steps + finetune_steps:
             raise ValueError(f"--steps {steps} must be >= --admm-steps {admm_steps} + --finetune-steps "
                              f"{finetune_steps} = {admm_steps + finetune_steps}")
         self.method, self.sparsity, self.n_patterns, self.connectivity = method, sparsity, patterns, connectivity
@@ -259,6 +262,10 @@ class Pruner:
                                  f"{schedule['finetune_start'] + 1}); resume with --steps >= {schedule['finetune_start']}")
             self.admm_start, self.finetune_start = int(schedule["admm_start"]), int(schedule["finetune_start"])
             self.every = int(schedule["every"])
+        elif self.active and self.admm_start < 0:  # an older checkpoint: the phases follow --steps
+            raise ValueError(f"--steps {self.steps} is shorter than ADMM and fine-tuning together "
+                             f"({self.steps - self.admm_start}); this checkpoint does not record its phases, so "
+                             "resume with the --steps it started with")
         try:
             rho, gap = float(state["rho"]), float(state["gap"])
         except (TypeError, ValueError):

@@ -17,7 +17,11 @@ first setting's first seed (``--figure``, default ``OUT/pruning.png``): each pru
 method, the ADMM gap over the steps and the pattern library (``integrations.sc_depth.plots.plot_pruning``).
 
 Every step is a subprocess (``--jobs`` at once, each with ``OMP_NUM_THREADS=--threads``); finished runs
-are skipped and partial ones resumed, so the script can be stopped and started again. With
+are skipped and partial ones resumed, so the script can be stopped and started again (a run is
+finished when its ``last.pt`` holds its last step). ``OUT/study.json`` keeps the settings that shape
+the runs (:data:`SETTINGS`); a later start with other ones is refused, naming them, since its
+finished runs would be reused under the new settings' table header. More ``--seeds``, ``--augs`` or
+``--methods`` add runs. With
 ``--dense-root DIR`` the dense runs already exist as ``DIR/<all|none>-s<seed>/`` (with ``last.pt``) and
 are not trained here.
 
@@ -39,11 +43,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, length_list_text  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
-from integrations.sc_depth.runfiles import last_step  # noqa: E402
+from integrations.sc_depth.runfiles import read_json, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 
 AUGS = {"all": "augundo", "none": "none"}  # run-folder tag -> train --aug
@@ -67,20 +73,46 @@ class Job:
     after: list[str] = field(default_factory=list)
 
 
-def last_logged_step(run: Path) -> int:
-    """The last step in RUN/log.csv (0 if none)."""
+SETTINGS = ("data", "dense_root", "train_sequences", "size", "batch_size", "preset", "dense_steps", "admm_steps",
+            "finetune_steps", "sparsity", "rho", "admm_every", "val_every", "val_frames", "vo_lengths")
+"""The options that shape the study's runs (kept in OUT/study.json); the others (jobs, threads, device,
+checkpoint interval, time limit, where the table goes) do not change what a run computes."""
+
+
+def check_settings(a: argparse.Namespace, out: Path) -> str | None:
+    """The error for an OUT whose study.json has other :data:`SETTINGS`; writes it when there is none."""
+    mine = {k: getattr(a, k) for k in SETTINGS}
+    mine["data"], mine["dense_root"] = str(a.data), a.dense_root and str(a.dense_root)
+    path = out / "study.json"
+    if path.is_file():
+        saved = read_json(path)
+        diff = [k for k in SETTINGS if saved.get(k) != mine[k]]
+        if diff:
+            return (f"{out} holds a study with other settings ("
+                    + ", ".join(f"--{k.replace('_', '-')} {saved.get(k)} there, {mine[k]} now" for k in diff)
+                    + "): its finished runs would be reused; choose another --out")
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(path, mine)
+    return None
+
+
+def checkpoint_step(run: Path) -> int:
+    """The step of RUN/last.pt (0 if there is none or it cannot be read). Not log.csv's last step: a
+    run stopped while it wrote its last checkpoint has logged steps that last.pt does not hold."""
     try:
-        return last_step(run / "log.csv") or 0
-    except ValueError:  # a damaged log: train it again
+        ckpt = torch.load(run / "last.pt", map_location="cpu", mmap=True, weights_only=False)
+        return int(ckpt["step"])
+    except Exception:  # missing, damaged, another kind of file: not finished (the trainer names a damaged one)
         return 0
 
 
 def train_done(run: Path, steps: int) -> bool:
-    return (run / "last.pt").is_file() and last_logged_step(run) >= steps
+    return checkpoint_step(run) >= steps
 
 
 def dense_finished(run: Path, steps: int) -> bool:
-    """A --dense-root run trained to ``--dense-steps`` (read from its log.csv: a run resumed with another
+    """A --dense-root run trained to ``--dense-steps`` (read from its last.pt: a run resumed with another
     ``--steps`` keeps its first config.json)."""
     return train_done(run, steps)
 
@@ -315,6 +347,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{', '.join(missing)}", file=sys.stderr)
             return 1
     out = Path(a.out)
+    problem = check_settings(a, out)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
     plan = {(t, s): commands(a, t, s) for t in a.augs for s in a.seeds}
     every = [j for jobs in plan.values() for j in jobs]
     first = [j for j in every if not j.after]  # the dense runs, which every other job waits for

@@ -204,13 +204,23 @@ def check_scdepth_root(a: argparse.Namespace) -> list[str]:
     return errors
 
 
-def config_diff(a: argparse.Namespace, config: Path, seed: int) -> dict:
-    """The shared settings in which a run's config.json differs from this study's ({} if it has none)."""
+def config_diff(a: argparse.Namespace, config: Path, seed: int, key: str | None = None) -> dict:
+    """The settings in which a run's config.json differs from this study's ({} if it has none): the
+    shared ones, and with ``key`` (a run of this study's own) the ones :func:`make_jobs` passes to
+    that method (a DeepVO run of another --deepvo-width was reused, its table note saying the new one)."""
     if not config.is_file():
         return {}
     c = read_json(config)
     want = {"steps": a.steps, "batch_size": a.batch_size, "size": list(a.size),
             "train_sequences": list(a.train_sequences), "max_frames": a.max_frames, "seed": seed}
+    if key is not None:
+        family, variant = METHODS[key][1:]
+        want["aug"] = variant
+        if family == "deepvo":
+            want.update(width=a.deepvo_width, hidden=a.deepvo_hidden, val_every=a.deepvo_val_every,
+                        patience=a.deepvo_patience)
+        elif family == "sc_depth":
+            want.update(preset="kitti-mono", val_every=100, val_frames=32)
     return {k: c.get(k) for k, v in want.items() if c.get(k) != v}
 
 
@@ -219,7 +229,8 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
     errors = []
     for job in jobs:
         if job.run is not None:
-            diff = config_diff(a, job.run / "config.json", int(job.name.rsplit("-s", 1)[1]))
+            key, seed = job.name.rsplit("-s", 1)
+            diff = config_diff(a, job.run / "config.json", int(seed), key)
             if diff:
                 errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
     return errors

@@ -5,6 +5,7 @@ import json
 import math
 
 import pytest
+import torch
 from conftest import load_example
 
 
@@ -50,6 +51,9 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
     steps = study.job_steps(job)
     assert [s[0] for s in steps] == ["resume", "eval"] and steps[0][1][-1] == "--resume"
     (job.run / "log.csv").write_text("step,loss\n" + "".join(f"{i},0.4\n" for i in range(1, 161)))
+    torch.save({"step": 120}, job.run / "last.pt")  # stopped while writing step 160's checkpoint: logged, not saved
+    assert [s[0] for s in study.job_steps(job)] == ["resume", "eval"]  # was taken as finished (from log.csv)
+    torch.save({"step": 160}, job.run / "last.pt")
     assert [s[0] for s in study.job_steps(job)] == ["eval"]
     job.metrics.parent.mkdir(parents=True)
     job.metrics.write_text(json.dumps({"depth": {"abs_rel": 0.2, "rmse": 5.0, "a1": 0.7},
@@ -58,6 +62,18 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
     row = study.read_row(job, "all", 0, "irregular")
     assert row["abs_rel"] == 0.2 and row["t_rel"] == 10.0 and row["sparsity"] == 0.0
     assert row["trapped"] is None  # a log without the diagnostics: unknown, not "not trapped"
+
+
+def test_an_out_with_other_settings_is_refused_naming_them(tmp_path, capsys):
+    """Its finished runs would be skipped, and the table's header would state the new settings."""
+    study = load_example("prune_study")
+    out = tmp_path / "o"
+    assert study.check_settings(_args(study, tmp_path), out) is None  # writes study.json
+    assert study.check_settings(_args(study, tmp_path, "--jobs", "1", "--checkpoint-every", "5"), out) is None
+    problem = study.check_settings(_args(study, tmp_path, "--sparsity", "0.3", "--dense-steps", "6"), out)
+    assert "--dense-steps 300 there, 6 now" in problem and "--sparsity 0.556 there, 0.3 now" in problem
+    assert study.main(["--data", "W", "--out", str(out), "--sparsity", "0.3"]) == 1
+    assert "holds a study with other settings" in capsys.readouterr().err
 
 
 def test_time_limit_stops_running_and_waiting_jobs(tmp_path):

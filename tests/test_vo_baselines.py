@@ -75,6 +75,8 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
     assert "0 run(s) to do" in capsys.readouterr().out
     assert ex.main([*argv, "--steps", "3"]) == 1  # runs of OUT with other settings are not reused silently
     assert "deepvo-none-s0 was trained with other settings ({'steps': 2})" in capsys.readouterr().err
+    assert ex.main([*argv, "--deepvo-width", "0.5"]) == 1  # and with other DeepVO options (was reused)
+    assert "deepvo-none-s0 was trained with other settings ({'width': " in capsys.readouterr().err
     shutil.rmtree(root / "all-s1")
     assert ex.main(argv) == 1
     assert "all-s1/eval/metrics.json does not exist" in capsys.readouterr().err

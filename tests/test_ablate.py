@@ -287,6 +287,22 @@ def test_a_run_whose_metrics_were_deleted_is_pending_not_ok(done, tmp_path):
     assert " 1/2 |" in line
 
 
+def test_the_table_of_a_command_holds_its_planned_runs_only(done, tiny_world, tmp_path):
+    """A run of another command in the same OUT (here seed 1, when --seeds 1 is asked) stays out of
+    the table (it was averaged in: "2/2" seeds for one asked); a planned run not started is pending."""
+    out = _copy_of(done, tmp_path)
+    argv = _argv(tiny_world, out)
+    argv[argv.index("--seeds") + 1] = "1"
+    assert ablate.main(argv) == 0  # seed 0's runs are done: nothing to train
+    assert {r["seed"] for r in _rows(out)} == {"0"}
+    line = next(t for t in (out / "table.md").read_text().splitlines() if t.startswith("| all |"))
+    assert " 1/1 |" in line
+    ablate.collect(out)  # --collect: every folder of OUT, as documented
+    assert {r["seed"] for r in _rows(out)} == {"0", "1"}
+    ablate.collect(out, folders=["all-s0", "all-s5"])
+    assert [(r["folder"], r["status"]) for r in _rows(out)] == [("all-s0", "ok"), ("all-s5", "pending")]
+
+
 @pytest.mark.parametrize("flag,value,needle", [("--align", "7dof", "align 'scale' (now '7dof')"),
                                                 ("--vo-lengths", "1,3", "vo_lengths [1, 2] (now [1, 3])")])
 def test_finished_runs_evaluated_with_other_eval_options_are_not_reused(done, tiny_world, flag, value, needle, capsys):

@@ -229,10 +229,11 @@ def _mean_odometry(odometry: dict, key: str) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-def read_run(folder: Path) -> dict | None:
-    """One results.csv row from a run folder (None for a folder that is not a run)."""
+def read_run(folder: Path, planned: bool = False) -> dict | None:
+    """One results.csv row from a run folder (None for a folder that is not a run); ``planned``: a run
+    of the plan, a pending row when its folder does not exist yet."""
     m = _FOLDER.match(folder.name)
-    if not m or not folder.is_dir():
+    if not m or not (folder.is_dir() or planned):
         return None
     v = Variant.from_slug(m.group("slug"))
     row: dict = {"variant": v.label, "folder": folder.name, "aug": v.aug, "disabled": "+".join(v.disable),
@@ -354,13 +355,18 @@ def plot_sweep(path: Path, summary: list[dict]) -> Path:
     return path
 
 
-def collect(out: str | Path, codes: list[str] | None = None) -> list[dict]:
-    """Rebuild ``results.csv``, ``table.md``, ``ablation.png`` (and ``sweep.png``) from ``OUT/runs/*``."""
+def collect(out: str | Path, codes: list[str] | None = None, folders: list[str] | None = None) -> list[dict]:
+    """Rebuild ``results.csv``, ``table.md``, ``ablation.png`` (and ``sweep.png``) from ``OUT/runs/*``,
+    or, with ``folders`` (the plan of an ablate command), from those runs alone: other runs in OUT,
+    of another command's seeds, codes or steps, stay out of its table, and a planned run that has not
+    started counts in the table's n/m."""
     out = Path(out)
     runs = out / "runs"
     if not runs.is_dir():
         raise FileNotFoundError(f"{runs}: no run folders (run an ablation into {out} first)")
-    rows = [r for r in (read_run(f) for f in sorted(runs.iterdir())) if r is not None]
+    found = ((runs / name, True) for name in folders) if folders is not None else \
+        ((f, False) for f in sorted(runs.iterdir()))
+    rows = [r for r in (read_run(f, planned) for f, planned in found) if r is not None]
     if not rows:
         raise FileNotFoundError(f"{runs}: no run folders named <variant>-s<seed>")
     with open(out / "results.csv", "w", newline="") as f:
@@ -592,7 +598,7 @@ def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_op
                 failed.append(j.name)
                 bar.write(f"{j.name}: FAILED: {res['error']}")
     bar.close()
-    collect(args.out, codes)
+    collect(args.out, codes, folders=[j.folder.name for j in jobs])
     print(f"wrote {Path(args.out) / 'results.csv'}, table.md, ablation.png")
     if failed:
         print(f"{len(failed)} of {len(jobs)} runs failed: {', '.join(failed)} (see each run's result.json/error.txt; "

@@ -10,6 +10,16 @@ import torch.nn.functional as F
 OUT = Path(__file__).resolve().parent / "out"
 
 
+def out_folder(doc: str | None, argv: list[str] | None = None) -> Path:
+    """``--out DIR`` of an example that writes a picture (default ``examples/out``), with ``--help``."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=(doc or "").strip().splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", type=Path, default=OUT, help="folder for the picture")
+    return p.parse_args(argv).out
+
+
 def motorcycle(size: tuple[int, int] = (192, 288)) -> dict[str, torch.Tensor]:
     """Middlebury 2014 'Motorcycle' (bundled with scikit-image): image, depth, sparse depth, K.
 

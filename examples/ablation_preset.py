@@ -1,16 +1,17 @@
 """Ablation by the paper's codes: a preset with some augmentations disabled (supplement Table 2).
 
-    python examples/ablation_preset.py      # writes examples/out/ablation.png
+    python examples/ablation_preset.py      # writes examples/out/ablation.png (--out DIR: elsewhere)
 """
 from __future__ import annotations
 
 import torch
-from _common import OUT, motorcycle, rgb, save_grid
+from _common import motorcycle, out_folder, rgb, save_grid
 
 import augundo
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    out_dir = out_folder(__doc__, argv)
     one = motorcycle()
     batch = {k: v.repeat(3, *[1] * (v.ndim - 1)) for k, v in one.items()}
     rows = []
@@ -20,7 +21,7 @@ def main() -> None:
         label = "all" if not disable else "no " + "+".join(disable)
         print(f"{label:<28} codes={pipe.codes}")
         rows.append([(f"{label}: sample {b}", rgb(out["image"][b])) for b in range(3)])
-    print("wrote", save_grid(OUT / "ablation.png", rows, "void-completion preset, codes disabled"))
+    print("wrote", save_grid(out_dir / "ablation.png", rows, "void-completion preset, codes disabled"))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Augment -> predict -> undo on a real photo with real depth (Middlebury Motorcycle).
 
-    python examples/roundtrip.py            # writes examples/out/roundtrip.png
+    python examples/roundtrip.py            # writes examples/out/roundtrip.png (--out DIR: elsewhere)
 
 Stands in for the network with the augmented ground-truth depth (``out["depth"]`` is warped
 exactly like a prediction would be), so the undone map matches the original depth wherever
@@ -10,12 +10,13 @@ a zoom): the printed error is that round-trip error of the warp itself, a few th
 from __future__ import annotations
 
 import torch
-from _common import OUT, motorcycle, rgb, save_grid
+from _common import motorcycle, out_folder, rgb, save_grid
 
 import augundo
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    out_dir = out_folder(__doc__, argv)
     one = motorcycle()
     batch = {k: v.repeat(4, 1, 1, 1) if v.ndim == 4 else v.repeat(4, 1, 1) for k, v in one.items()}
     pipe = augundo.Pipeline([
@@ -39,7 +40,7 @@ def main() -> None:
             ("augmented depth = 'prediction'", pred_aug[b, 0].numpy()), ("undone", pred[b, 0].numpy()),
             ("valid", valid[b, 0].numpy()),
         ])
-    path = save_grid(OUT / "roundtrip.png", rows, "augment -> predict -> undo (Middlebury Motorcycle)")
+    path = save_grid(out_dir / "roundtrip.png", rows, "augment -> predict -> undo (Middlebury Motorcycle)")
     print("wrote", path)
 
 

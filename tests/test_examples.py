@@ -88,3 +88,15 @@ def test_the_studies_help_shows_defaults_as_their_flags_take_them(example):
     assert not any(f"default: {h},{w}" in text for h, w in ((64, 224), (128, 416)))  # sizes as HxW
     if example == "vo_baselines":
         assert "(default: 64x224)" in text
+
+
+@pytest.mark.parametrize("example, picture", [("roundtrip", "roundtrip.png"), ("ablation_preset", "ablation.png")])
+def test_the_picture_examples_take_help_and_out(example, picture, tmp_path, capsys, monkeypatch):
+    """--help prints and writes nothing (it used to run the example into the source tree)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples"))  # their _common
+    module = load_example(example)
+    with pytest.raises(SystemExit) as info:
+        module.main(["--help"])
+    assert info.value.code == 0 and "--out" in capsys.readouterr().out
+    module.main(["--out", str(tmp_path / "pics")])
+    assert (tmp_path / "pics" / picture).stat().st_size > 10_000

@@ -213,6 +213,24 @@ def test_training_writes_its_run_and_early_stops(tiny_world, tmp_path, monkeypat
     assert [r["step"] for r in read_log(run)] == [str(k) for k in range(1, 7)]
 
 
+def test_a_resume_applies_a_smaller_patience_and_other_val_frames_restart_the_count(tiny_world, tmp_path,
+                                                                                     monkeypatch, capsys):
+    run = tmp_path / "r"
+    kw = dict(val_every=1, optimizer="adam")
+    o = opts(tiny_world, run, steps=2, patience=3, **kw)
+    prepare_run(o)
+    t = DeepVOTrainer(o)
+    losses = iter([1.0, 1.1])
+    monkeypatch.setattr(t, "validate", lambda: {"loss": next(losses), "t_mse": 0.0, "r_mse": 0.0})
+    t.fit()  # one validation without a better loss, not stopped
+    t = DeepVOTrainer(opts(tiny_world, run, steps=6, patience=1, resume=True, **kw))
+    t.load(run / "last.pt")
+    assert t.stopped and t.since_best == 1  # was: trained on until the next validation
+    t = DeepVOTrainer(opts(tiny_world, run, steps=6, patience=1, resume=True, val_frames=3, **kw))
+    t.load(run / "last.pt")
+    assert not t.stopped and t.since_best == 0 and t.best == float("inf")  # a new yardstick, a new count
+
+
 def test_resume_equals_an_uninterrupted_run(tiny_world, tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     kw = dict(aug="photometric", dropout=0.5, steps=4)

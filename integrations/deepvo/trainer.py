@@ -187,12 +187,15 @@ class DeepVOTrainer(TrainLoop):
             set_cuda_rng_states(ckpt.get("cuda_rng"), self.device.type == "cuda")
             self.step, self.best = int(ckpt["step"]), float(ckpt["best_val"])
             self.since_best = int(ckpt["since_best"])
-            # the early stop under this run's --patience (resumable): a larger one, or 0, trains on
-            self.stopped = bool(ckpt["stopped"]) and 0 < self.opts.patience <= self.since_best
+            # the early stop under this run's --patience (resumable): a larger one, or 0, trains on; a
+            # smaller one that the validations without a better loss already reach stops at once
+            self.stopped = 0 < self.opts.patience <= self.since_best
         except (KeyError, TypeError, AttributeError, ValueError, RuntimeError, IndexError) as e:
             raise ValueError(f"{path}: its RNG states or step counters cannot be restored ({first_line(e)}): "
                              "the file is damaged or not a DeepVO last.pt") from None
-        self.best = best_on_this_validation(self.best, options, mine, defaults, path)
+        best = best_on_this_validation(self.best, options, mine, defaults, path)
+        if best != self.best:  # other validation frames: the count towards the early stop starts again too
+            self.best, self.since_best, self.stopped = best, 0, False
 
     # ------------------------------------------------------------------ the loop (integrations/loop.py)
 

@@ -674,3 +674,10 @@ def test_coarse_scales_outside_the_view_never_reach_the_loss(tiny_world, tmp_pat
     garbage, _ = tn.compute_losses(views, Predictions([target, *pred.depths[1:]], pred.valids, pred.poses,
                                                       pred.poses_inv))
     assert torch.equal(loss, garbage)
+
+
+def test_eval_refuses_a_sequence_named_twice(tmp_path):
+    """Its depth would have counted twice in the means and its odometry once."""
+    with pytest.raises(ValueError, match="--sequences names seq_01 more than once"):
+        ev.eval_protocol(tmp_path, ["seq_01", "seq_02", "seq_01"], (10,), "scale", False)
+    assert ev.eval_protocol(tmp_path, ["seq_02", "seq_01"], (10,), "scale", False)["sequences"] == ["seq_02", "seq_01"]

@@ -1,13 +1,16 @@
 """Evaluate a run: depth on the test sequences and visual odometry by chaining the pose network.
 
 ``python -m integrations.sc_depth eval --data DIR --checkpoint RUN --out EVAL [--sequences a,b]
-[--vo-lengths 10,20,...] [--align scale|7dof] [--garg-crop] [--device cpu|cuda]``
+[--vo-lengths 10,20,...] [--align scale|7dof] [--garg-crop] [--size HxW] [--tta N [--tta-aug A]]
+[--device cpu|cuda]``
 
 ``--align``: how the predicted trajectory meets the ground truth before the odometry errors:
 ``scale`` (one least-squares scale, the SC-Depth paper's protocol; default) or ``7dof`` (Umeyama
 rotation, translation and scale, as the release's VO evaluation script does).
 
-Writes ``EVAL/metrics.json`` = ``{"depth": {...}, "odometry": {"<seq>": {...}}}``, the predicted
+Writes ``EVAL/metrics.json`` = ``{"depth": {...}, "odometry": {"<seq>": {...}}, "tta": ..., "protocol":
+{...}}`` (a sequence on which no segment of ``--vo-lengths`` fits has ``{"error": "..."}`` for its
+odometry, said on stderr; docs/training.md), the predicted
 trajectory of each sequence in KITTI format (``EVAL/<seq>.txt``, readable by evo), and pictures:
 ``EVAL/depth_<seq>.png`` (image / ground truth / median-scaled prediction for a few frames) and
 ``EVAL/trajectory_<seq>.png`` (top view against ground truth).
@@ -129,8 +132,12 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
 def eval_protocol(data: str | Path, sequences: list[str] | None, vo_lengths, align: str, garg_crop: bool) -> dict:
     """What an evaluation with these options records in ``metrics.json``'s ``protocol`` (the sequences:
     the given ones, else the names in test.txt); the ablation runner compares finished runs with it."""
+    names = list(sequences or read_split(data, "test", required=True))
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:  # its depth would count twice and its odometry once
+        raise ValueError(f"--sequences names {', '.join(repeated)} more than once")
     return {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
-            "sequences": list(sequences or read_split(data, "test", required=True))}
+            "sequences": names}
 
 
 def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequences: list[str] | None = None,

@@ -26,7 +26,8 @@ target <- ref, the ref for ref <- target) with the *target's* depth; only what i
   ``None``).
 - Smoothness: only neighbour pairs with both pixels valid count, and the depth is normalised by its
   mean over valid pixels.
-With every pixel valid each loss equals its released value.
+With every pixel valid each loss equals its released value (to float rounding when an all-valid mask is
+passed: the masked means sum over a count; docs/sc_depth_model.md).
 """
 from __future__ import annotations
 

@@ -24,7 +24,7 @@ from torch import Tensor
 
 import augundo
 
-from ..world.layout import Sequence, _sequences, image_tensor, load_image
+from ..world.layout import Sequence, _sequences, check_frame_size, image_tensor, load_image
 
 __all__ = ["mat2euler", "pose_vectors", "vectors_to_poses", "Clips", "load_frames", "PhotometricAug",
            "training_clips", "validation_clips", "AUGS"]
@@ -69,7 +69,12 @@ def vectors_to_poses(vectors: np.ndarray | Tensor) -> np.ndarray:
 
 def load_frames(seq: Sequence, size: tuple[int, int]) -> Tensor:
     """Every frame of ``seq`` at ``size``: (N, 3, H, W) float32 in [0, 1] (small worlds fit in memory)."""
-    return torch.stack([image_tensor(load_image(f), size) for f in seq.frames])
+    images = []
+    for f in seq.frames:
+        image = load_image(f)
+        check_frame_size(seq, f, image)  # one cam.txt for the stored size, as the other readers check
+        images.append(image_tensor(image, size))
+    return torch.stack(images)
 
 
 @dataclass

@@ -23,7 +23,7 @@ from ..odometry import align_list_arg, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.distributed import device_for
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
-from ..sc_depth.runfiles import read_checkpoint
+from ..sc_depth.runfiles import first_line, load_weights, read_checkpoint
 from ..world.layout import read_sequence, read_split
 from .data import load_frames, vectors_to_poses
 from .model import DeepVO
@@ -38,9 +38,12 @@ def load_network(path: Path, device: torch.device) -> tuple[DeepVO, dict]:
     if "model" not in ckpt or "kappa" not in o or "width" not in o:
         raise ValueError(f"{path}: not a DeepVO checkpoint (an SC-Depth run?); train one with "
                          "python -m integrations.deepvo train")
-    hidden = o.get("hidden") or max(1, round(1000 * o["width"]))
-    net = DeepVO(tuple(o["size"]), o["width"], hidden, o.get("dropout", 0.0)).to(device)
-    net.load_state_dict(ckpt["model"])
+    try:
+        hidden = o.get("hidden") or max(1, round(1000 * o["width"]))
+        net = DeepVO(tuple(o["size"]), o["width"], hidden, o.get("dropout", 0.0)).to(device)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"{path}: its options cannot build a DeepVO network ({first_line(e)})") from None
+    load_weights(net, ckpt["model"], path, "model")
     return net.eval(), o
 
 

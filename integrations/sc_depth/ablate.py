@@ -253,6 +253,16 @@ def read_run(folder: Path, planned: bool = False) -> dict | None:
     return row
 
 
+def _read_run_named(folder: Path, planned: bool) -> dict | None:
+    """:func:`read_run`, with a run file of the wrong structure (``"depth": [1, 2]``, a number that is a
+    string) named in one line instead of a traceback from deep inside."""
+    try:
+        return read_run(folder, planned)
+    except (AttributeError, TypeError, KeyError, IndexError) as e:
+        raise ValueError(f"{folder}: a run file there (eval/metrics.json, result.json or log.csv) does not hold "
+                         f"what it should ({type(e).__name__}: {e})") from None
+
+
 FIELDS = ["variant", "folder", "aug", "disabled", "degree", "seed", "steps", *DEPTH_KEYS, *ODOMETRY_KEYS,
           "trapped", "status", "seconds", "error"]
 
@@ -366,7 +376,7 @@ def collect(out: str | Path, codes: list[str] | None = None, folders: list[str] 
         raise FileNotFoundError(f"{runs}: no run folders (run an ablation into {out} first)")
     found = ((runs / name, True) for name in folders) if folders is not None else \
         ((f, False) for f in sorted(runs.iterdir()))
-    rows = [r for r in (read_run(f, planned) for f, planned in found) if r is not None]
+    rows = [r for r in (_read_run_named(f, planned) for f, planned in found) if r is not None]
     if not rows:
         raise FileNotFoundError(f"{runs}: no run folders named <variant>-s<seed>")
     with open(out / "results.csv", "w", newline="") as f:
@@ -409,7 +419,10 @@ def _codes_from_config(runs: Path) -> list[str]:
     for cfg in sorted(runs.glob("*/config.json")):
         data = read_json(cfg)
         if data.get("aug") in ("augundo", "naive") and data.get("preset"):
-            return preset_codes(data["preset"])
+            try:
+                return preset_codes(data["preset"])
+            except (TypeError, ValueError, KeyError, AttributeError) as e:
+                raise ValueError(f"{cfg}: its preset {data['preset']!r} is not one of augundo's ({e})") from None
     return []
 
 

@@ -17,7 +17,8 @@ from .options import TrainOptions, parse_train
 __all__ = ["prepare_run", "main", "USER_ERRORS", "user_errors_as_one_line"]
 
 # What a user's input can raise; anything else is a bug and keeps its traceback.
-USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, ValueError, FloatingPointError)
+USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError,
+               ValueError, FloatingPointError)  # OSError's own messages name the path
 
 
 def user_errors_as_one_line(work: Callable[[], object]) -> int:

@@ -50,11 +50,14 @@ def check_size(size: tuple[int, int]) -> tuple[int, int]:
 
 
 def _read_text(path: Path, what: str) -> str:
-    """A text file's contents; ValueError naming it if it is binary (not a text ``what``)."""
+    """A text file's contents (UTF-8; a byte-order mark is dropped); ValueError naming it if it is
+    binary (not a text ``what``) or cannot be read."""
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
         raise ValueError(f"{path}: not a text file (expected {what})") from None
+    except OSError as err:  # unreadable, a directory, a symlink loop
+        raise ValueError(f"cannot read {path} ({err.strerror or err})") from None
 
 
 def read_split(root: str | Path, split: str, required: bool = False) -> list[str]:
@@ -68,6 +71,9 @@ def read_split(root: str | Path, split: str, required: bool = False) -> list[str
     if not path.is_file():
         raise FileNotFoundError(f"split file {path} not found (expected one scene folder name a line)")
     names = [line.strip() for line in _read_text(path, "one scene folder name a line").splitlines() if line.strip()]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:  # it would be trained on or evaluated twice
+        raise ValueError(f"split file {path} lists {', '.join(repeated)} more than once")
     if required and not names:
         raise ValueError(f"split file {path} lists no scene folders (expected one name a line)")
     return names
@@ -110,8 +116,9 @@ def _read_intrinsics(path: Path) -> np.ndarray:
     if values.size != 9 or not np.all(np.isfinite(values)):
         raise ValueError(f"{path} is malformed: expected 9 finite numbers (a 3x3 matrix), got {values.size}")
     K = values.reshape(3, 3)
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
-        raise ValueError(f"{path} is not an intrinsics matrix (need fx, fy > 0 and last row 0 0 1): {K.tolist()}")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise ValueError(f"{path} is not an intrinsics matrix (need fx, fy > 0, rows [fx s cx], [0 fy cy], "
+                         f"[0 0 1]): {K.tolist()}")
     return K
 
 
@@ -195,7 +202,13 @@ def read_sequence(folder: str | Path) -> Sequence:
     if len(frames) < 3:
         raise ValueError(f"scene folder {folder} has {len(frames)} frames (.jpg/.png); at least 3 are needed")
     frames = _frame_order(folder, frames)
+    orphans = sorted({p.stem for p in folder.glob("*.npy")} - {f.stem for f in frames}, key=lambda n: _natural_key(Path(n)))
+    if orphans:  # a frame gone from the middle or an end: name it, not the poses.txt line count it causes
+        raise ValueError(f"scene folder {folder}: frame {orphans[0]} is missing (its depth map {orphans[0]}.npy "
+                         "is there)" + (f", and {len(orphans) - 1} more" if len(orphans) > 1 else ""))
     pose_file = folder / "poses.txt"
+    if not pose_file.is_file() and (pose_file.exists() or pose_file.is_symlink()):
+        raise ValueError(f"{pose_file} is not a readable file (a directory or a broken link?)")
     poses = _read_poses(pose_file, len(frames)) if pose_file.is_file() else None
     depth = [f.with_suffix(".npy") for f in frames]
     have = [p.is_file() for p in depth]
@@ -266,8 +279,9 @@ def load_depth(path: Path) -> np.ndarray:
         depth = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as err:
         raise ValueError(f"cannot read depth {path}: truncated or not a .npy array ({err})") from None
-    if not isinstance(depth, np.ndarray) or not np.issubdtype(depth.dtype, np.number):
-        raise ValueError(f"depth {path} must be a numeric array, got {getattr(depth, 'dtype', type(depth))}")
+    if not isinstance(depth, np.ndarray) or not np.issubdtype(depth.dtype, np.floating):
+        raise ValueError(f"depth {path} must be a float array of metres, got {getattr(depth, 'dtype', type(depth))}"
+                         " (integer millimetres or a PNG's 1/256 m units: convert to float metres)")
     if depth.ndim == 3 and depth.shape[0] == 1:
         depth = depth[0]
     if depth.ndim != 2:
@@ -275,6 +289,9 @@ def load_depth(path: Path) -> np.ndarray:
     depth = depth.astype(np.float32, copy=False)
     if not np.isfinite(depth).all():
         raise ValueError(f"depth {path} contains NaN or inf (this layout marks a pixel without depth with 0)")
+    if (depth < 0).any():
+        raise ValueError(f"depth {path} holds negative values, down to {float(depth.min()):g} (depth is in metres, "
+                         "0 where there is none)")
     return depth
 
 
@@ -398,7 +415,8 @@ def check_frame_size(seq: Sequence, path: Path, image: np.ndarray) -> None:
     h, w = stored_frame_size(seq)
     if image.shape[:2] != (h, w):
         raise ValueError(f"image {path} is {image.shape[0]}x{image.shape[1]}, but the sequence's first frame "
-                         f"{seq.frames[0].name} is {h}x{w} (a sequence's frames share one size and one cam.txt)")
+                         f"{seq.frames[0].name} is {h}x{w}: a sequence's frames share one size and one cam.txt, "
+                         "so one of the two is wrong")
 
 
 def _common_depth_shape(paths: list[Path]) -> tuple[int, int]:
@@ -437,8 +455,13 @@ class FrameDataset(Dataset):
         self.sequence = source if isinstance(source, Sequence) else read_sequence(source)
         self.native_depth = native_depth
         self._depth_shape = None  # the sequence's depth-map size (batches stack them): that of most maps
-        if self.sequence.depth is not None and native_depth:
-            self._depth_shape = _common_depth_shape(self.sequence.depth)
+        if self.sequence.depth is not None:  # a map of another size is named, also where it is resized
+            self._depth_shape = dh, dw = _common_depth_shape(self.sequence.depth)
+            fh, fw = stored_frame_size(self.sequence)
+            if abs(dh * fw - dw * fh) > 0.05 * dw * fh:  # another shape, not another resolution (KITTI: 1.9%)
+                raise ValueError(f"scene folder {self.sequence.folder}: its depth maps are {dh}x{dw}, a shape its "
+                                 f"{fh}x{fw} frames do not have (transposed? depth maps may be stored at another "
+                                 "resolution, not another aspect ratio)")
 
     def __len__(self) -> int:
         return len(self.sequence)

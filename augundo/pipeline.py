@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from ._checks import check_batch, check_extra
-from ._functional import Points
+from ._functional import Points, tracked
 from .record import COLLISIONS, KINDS, PADDINGS, OpRecord, Record
 from .transforms import (
     GeometricTransform,
@@ -206,7 +206,9 @@ class Pipeline:
         owned = work is not image  # may we write into `work`? never into the caller's tensor
         for t, p in zip(self.transforms, params):
             if isinstance(t, ImageTransform) and bool(p["applied"].any()):
-                work, owned = t.apply(work, p, inplace=owned), True
+                # where autograd watches the image, no op writes into another's output (Gamma's pow
+                # saves its result for the backward pass, which a later in-place op would change)
+                work, owned = t.apply(work, p, inplace=owned and not tracked(work)), True
         return work if work.dtype == image.dtype else work.to(image.dtype)
 
 

@@ -47,7 +47,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from integrations.args import DefaultsHelpFormatter, length_list_text  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, length_list_text, parse_size  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
@@ -80,9 +80,15 @@ checkpoint interval, time limit, where the table goes) do not change what a run 
 
 
 def check_settings(a: argparse.Namespace, out: Path) -> str | None:
-    """The error for an OUT whose study.json has other :data:`SETTINGS`; writes it when there is none."""
+    """The error for an OUT whose study.json has other :data:`SETTINGS`; writes it when there is none
+    (an OUT from before study.json existed is not checked: its first start writes the settings given).
+    Folders are compared resolved and sizes and lengths parsed, so another spelling of the same
+    setting is the same setting."""
     mine = {k: getattr(a, k) for k in SETTINGS}
-    mine["data"], mine["dense_root"] = str(a.data), a.dense_root and str(a.dense_root)
+    mine["data"] = str(Path(a.data).resolve())
+    mine["dense_root"] = a.dense_root and str(Path(a.dense_root).resolve())
+    mine["size"] = "x".join(map(str, parse_size(a.size)))
+    mine["vo_lengths"] = length_list_text(a.vo_lengths)
     path = out / "study.json"
     if path.is_file():
         saved = read_json(path)

@@ -185,10 +185,13 @@ def test_hue_only_touches_applied_samples() -> None:
 
 @pytest.mark.parametrize("make", [partial(Brightness, p=1.0), partial(Contrast, p=1.0), partial(Saturation, p=1.0),
                                   partial(Hue, p=1.0), partial(Hue, p=0.5), partial(Gamma, p=1.0),
-                                  lambda: augundo.preset("kitti-mono")])
+                                  lambda: augundo.preset("kitti-mono"),
+                                  lambda: augundo.Pipeline([Gamma(p=1.0), GaussianNoise(p=1.0), PatchRemoval(p=1.0),
+                                                            Gamma(p=1.0), Contrast(p=1.0)])])
 def test_colour_ops_on_an_image_that_requires_grad(make) -> None:
     """An image that autograd watches gets the same numbers (the kernels' out= and in-place forms
-    are refused by autograd: Contrast, Saturation and Hue used to raise, depending on the draws)."""
+    are refused by autograd: Contrast, Saturation and Hue used to raise, depending on the draws, and
+    an op after Gamma wrote into the output its pow saved)."""
     x = torch.rand(4, 3, 16, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
     pipe = make()
     pipe = pipe if isinstance(pipe, augundo.Pipeline) else augundo.Pipeline([pipe])

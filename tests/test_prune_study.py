@@ -70,6 +70,8 @@ def test_an_out_with_other_settings_is_refused_naming_them(tmp_path, capsys):
     out = tmp_path / "o"
     assert study.check_settings(_args(study, tmp_path), out) is None  # writes study.json
     assert study.check_settings(_args(study, tmp_path, "--jobs", "1", "--checkpoint-every", "5"), out) is None
+    assert study.check_settings(_args(study, tmp_path, "--size", "64X224", "--vo-lengths", "10, 20,40,60,80"),
+                                out) is None  # another spelling of the same settings
     problem = study.check_settings(_args(study, tmp_path, "--sparsity", "0.3", "--dense-steps", "6"), out)
     assert "--dense-steps 300 there, 6 now" in problem and "--sparsity 0.556 there, 0.3 now" in problem
     assert study.main(["--data", "W", "--out", str(out), "--sparsity", "0.3"]) == 1

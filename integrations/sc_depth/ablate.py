@@ -395,7 +395,7 @@ def collect(out: str | Path, codes: list[str] | None = None, folders: list[str] 
 
 
 def _row_order(row: dict, codes: list[str]) -> tuple:
-    """The table's order (collect sees the runs, not the plan): the full preset, leave-one-out in the
+    """The table's order (by the rows' variants, the same for a command's plan and for --collect): the full preset, leave-one-out in the
     preset's code order, the baselines in ``BASELINES`` order (standard, none, naive), then the sweep by code and
     numeric degree, and any other label last; seeds in order within each."""
     v = row["variant"]

@@ -458,7 +458,7 @@ class FrameDataset(Dataset):
         if self.sequence.depth is not None:  # a map of another size is named, also where it is resized
             self._depth_shape = dh, dw = _common_depth_shape(self.sequence.depth)
             fh, fw = stored_frame_size(self.sequence)
-            if abs(dh * fw - dw * fh) > 0.05 * dw * fh:  # another shape, not another resolution (KITTI: 1.9%)
+            if abs(dh * fw - dw * fh) > 0.1 * dw * fh:  # another shape, not another resolution (KITTI 1.9%, NYU 6.3%)
                 raise ValueError(f"scene folder {self.sequence.folder}: its depth maps are {dh}x{dw}, a shape its "
                                  f"{fh}x{fw} frames do not have (transposed? depth maps may be stored at another "
                                  "resolution, not another aspect ratio)")

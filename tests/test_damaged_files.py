@@ -550,3 +550,18 @@ def test_data_that_a_reader_used_to_accept_or_misname(data, tmp_path, capsys, da
 def test_a_split_file_with_a_byte_order_mark_is_read(data, tmp_path):
     (data / "train.txt").write_bytes(b"\xef\xbb\xbf" + (data / "train.txt").read_bytes())
     assert cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN]) == 0
+
+
+def test_a_jpeg_with_data_after_its_end_marker_is_read_and_a_cut_one_is_not(data):
+    """A motion photo appends a video after the image: it decodes as it is (it was refused as
+    truncated, since only the last 64 bytes were searched for the marker)."""
+    from integrations.world.layout import load_image
+
+    frame = data / "seq_00" / "000003.jpg"
+    plain = load_image(frame)
+    raw = frame.read_bytes()
+    frame.write_bytes(raw + bytes(range(256)) * 4)
+    assert (load_image(frame) == plain).all()
+    frame.write_bytes(raw[: len(raw) * 2 // 3])
+    with pytest.raises(ValueError, match="truncated JPEG"):
+        load_image(frame)

@@ -223,7 +223,7 @@ def load_image(path: Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB; ValueError naming the file if it cannot be read as an image.
 
     A JPEG must end with its end-of-image marker: OpenCV decodes a truncated one without an error
-    (the missing rows come out grey), so the marker is checked first.
+    (the missing rows come out grey), so the marker is checked first (:func:`_jpeg_complete`).
     """
     path = Path(path)
     try:
@@ -232,7 +232,7 @@ def load_image(path: Path) -> np.ndarray:
         raise ValueError(f"cannot read image {path} ({err.strerror or err})") from None
     if not data:
         raise ValueError(f"cannot read image {path}: the file is empty")
-    if path.suffix.lower() in (".jpg", ".jpeg") and data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-64:]:
+    if path.suffix.lower() in (".jpg", ".jpeg") and data[:2] == b"\xff\xd8" and not _jpeg_complete(data):
         raise ValueError(f"cannot read image {path}: truncated JPEG (no end-of-image marker)")
     if data[:8] == _PNG_SIGNATURE:
         problem = _png_problem(data)
@@ -242,6 +242,16 @@ def load_image(path: Path) -> np.ndarray:
     if image is None:
         raise ValueError(f"cannot read image {path} (truncated or not an image)")
     return image[..., ::-1]
+
+
+def _jpeg_complete(data: bytes) -> bool:
+    """Whether a JPEG's bytes hold its end-of-image marker: near the end, or anywhere after the last
+    start-of-scan marker (data appended after the image, as a motion photo's video is; the
+    entropy-coded scan itself cannot hold the marker's bytes)."""
+    if b"\xff\xd9" in data[-64:]:
+        return True
+    sos = data.rfind(b"\xff\xda")
+    return sos > 0 and data.rfind(b"\xff\xd9") > sos
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

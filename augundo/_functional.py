@@ -356,9 +356,7 @@ def _clamp_(image: torch.Tensor, factor: torch.Tensor, low: bool = True) -> torc
     clamp then gives the same numbers for one pass less."""
     if bool((factor <= 1.0).all()):
         return image
-    if tracked(image):
-        return image.clamp(0.0, 1.0) if low else image.clamp(max=1.0)
-    return image.clamp_(0.0, 1.0) if low else image.clamp_(max=1.0)
+    return image.clamp_(0.0, 1.0) if low else image.clamp_(max=1.0)  # (tracked: on a kernel's new tensor)
 
 
 def tracked(image: torch.Tensor) -> bool:

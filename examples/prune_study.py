@@ -47,7 +47,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from integrations.args import DefaultsHelpFormatter, length_list_text, parse_size  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, flag_name, length_list_text, parse_size  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
@@ -95,7 +95,7 @@ def check_settings(a: argparse.Namespace, out: Path) -> str | None:
         diff = [k for k in SETTINGS if saved.get(k) != mine[k]]
         if diff:
             return (f"{out} holds a study with other settings ("
-                    + ", ".join(f"--{k.replace('_', '-')} {saved.get(k)} there, {mine[k]} now" for k in diff)
+                    + ", ".join(f"{flag_name(k)} {saved.get(k)} there, {mine[k]} now" for k in diff)
                     + "): its finished runs would be reused; choose another --out")
         return None
     out.mkdir(parents=True, exist_ok=True)

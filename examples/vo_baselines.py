@@ -40,7 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.args import DefaultsHelpFormatter, csv_arg, int_list_arg, length_list_arg, size_arg  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
@@ -117,6 +117,10 @@ def _common(a: argparse.Namespace, seed: int) -> list[str]:
     return [str(c) for c in cmd]
 
 
+SCDEPTH_FIXED = {"preset": "kitti-mono", "val_every": 100, "val_frames": 32}
+"""The train options this study gives its own SC-Depth runs (and compares with a finished run's config.json)."""
+
+
 def make_jobs(a: argparse.Namespace) -> list[Job]:
     """Every run still to train or evaluate (SC-Depth ones only without --scdepth-root)."""
     lengths = ",".join(map(str, a.vo_lengths))
@@ -134,8 +138,9 @@ def make_jobs(a: argparse.Namespace) -> list[Job]:
             run = a.out / "runs" / f"{key}-s{seed}"
             resume = ["--resume"] if (run / "last.pt").is_file() else []
             if family == "sc_depth":
+                fixed = [x for k, v in SCDEPTH_FIXED.items() for x in (flag_name(k), v)]
                 train = _py("integrations.sc_depth", "train", "--data", a.data, "--out", run, "--aug", variant,
-                            "--preset", "kitti-mono", "--val-every", 100, "--val-frames", 32, *_common(a, seed), *resume)
+                            *fixed, *_common(a, seed), *resume)
                 ev = _py("integrations.sc_depth", "eval", "--data", a.data, "--checkpoint", run, "--out", run / "eval",
                          "--vo-lengths", lengths)
             else:
@@ -220,7 +225,7 @@ def config_diff(a: argparse.Namespace, config: Path, seed: int, key: str | None 
             want.update(width=a.deepvo_width, hidden=a.deepvo_hidden, val_every=a.deepvo_val_every,
                         patience=a.deepvo_patience)
         elif family == "sc_depth":
-            want.update(preset="kitti-mono", val_every=100, val_frames=32)
+            want.update(SCDEPTH_FIXED)
     return {k: c.get(k) for k, v in want.items() if c.get(k) != v}
 
 

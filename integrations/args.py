@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import numbers
 
-__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "int_list_arg", "length_list_arg", "length_list_text",
+__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "repeated", "int_list_arg", "length_list_arg", "length_list_text",
            "yes_no_arg", "shown_default", "DefaultsHelpFormatter"]
 
 
@@ -47,6 +47,11 @@ def flag_name(field: str) -> str:
 def csv_arg(text: str) -> list[str]:
     """``"a, b,,c"`` -> ``["a", "b", "c"]``."""
     return [t.strip() for t in str(text).split(",") if t.strip()]
+
+
+def repeated(names: list[str]) -> list[str]:
+    """The names that occur more than once, sorted (a split file's or ``--sequences``' entries)."""
+    return sorted({n for n in names if names.count(n) > 1})
 
 
 def int_list_arg(text: str) -> tuple[int, ...]:

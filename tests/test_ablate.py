@@ -336,3 +336,10 @@ def test_a_resize_spanning_one_is_left_out_as_rzd_and_rzu():
     codes = ablate.preset_codes("void-completion")
     assert "RZD" in codes and "RZU" in codes and not any("+" in c for c in codes)
     assert ablate.parse_codes("RZD", "void-completion") == ["RZD"]  # was refused as not in the preset
+
+
+def test_collect_names_a_run_file_of_the_wrong_structure(done, tmp_path):
+    out = _copy_of(done, tmp_path)
+    (out / "runs" / "all-s0" / "eval" / "metrics.json").write_text('{"depth": [1, 2]}')
+    with pytest.raises(ValueError, match=r"all-s0: a run file there .* does not hold what it should"):
+        ablate.collect(out)  # was an AttributeError from deep inside

@@ -191,18 +191,18 @@ def test_hue_only_touches_applied_samples() -> None:
 def test_colour_ops_on_an_image_that_requires_grad(make) -> None:
     """An image that autograd watches gets the same numbers (the kernels' out= and in-place forms
     are refused by autograd: Contrast, Saturation and Hue used to raise, depending on the draws, and
-    an op after Gamma wrote into the output its pow saved)."""
+    an op after Gamma wrote into the output its pow saved), and the gradient is the right one
+    (``gradcheck`` against finite differences, on a small image away from the clamps' kinks)."""
     x = torch.rand(4, 3, 16, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    small = 0.05 + 0.9 * torch.rand(2, 3, 4, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
     pipe = make()
     pipe = pipe if isinstance(pipe, augundo.Pipeline) else augundo.Pipeline([pipe])
-    for seed in range(4):
+    for seed in range(3):
         plain, _ = pipe({"image": x}, generator=seed)
-        leaf = x.clone().requires_grad_(True)
-        out, _ = pipe({"image": leaf}, generator=seed)
-        assert torch.allclose(out["image"], plain["image"], atol=1e-12)
-        out["image"].sum().backward()
-        assert leaf.grad is not None and bool(torch.isfinite(leaf.grad).all())
-        assert not leaf.grad.eq(0).all() or pipe.transforms[0].p < 1
+        out, _ = pipe({"image": x.clone().requires_grad_(True)}, generator=seed)
+        assert out["image"].requires_grad and torch.allclose(out["image"], plain["image"], atol=1e-12)
+        assert torch.autograd.gradcheck(lambda t: pipe({"image": t}, generator=seed)[0]["image"],
+                                        (small.clone().requires_grad_(True),), eps=1e-7, atol=1e-5)
 
 
 # torchvision's definitions on float images, written out (torchvision itself does not install here)

@@ -526,25 +526,28 @@ def _write_npy(path: Path, array) -> None:
         np.save(f, np.asarray(array))
 
 
-@pytest.mark.parametrize("damage_it, needle", [
-    (lambda d: (d / "seq_00" / "cam.txt").write_text("130 130 110\n123 123 29.5\n0 0 1\n"), "cam.txt is not an intrinsics"),
-    (lambda d: (d / "train.txt").write_text("seq_00\nseq_00\n"), "lists seq_00 more than once"),
+@pytest.mark.parametrize("damage_it, needle, named", [
+    (lambda d: (d / "seq_00" / "cam.txt").write_text("130 130 110\n123 123 29.5\n0 0 1\n"), "cam.txt is not an intrinsics",
+     "seq_00/cam.txt"),
+    (lambda d: (d / "train.txt").write_text("seq_00\nseq_00\n"), "lists seq_00 more than once", "train.txt"),
     (lambda d: ((d / "seq_00" / "poses.txt").unlink(), (d / "seq_00" / "poses.txt").mkdir()),
-     "poses.txt is not a readable file"),
-    (lambda d: (d / "seq_00" / "000000.jpg").unlink(), "frame 000000 is missing (its depth map 000000.npy is there)"),
-    (lambda d: _write_npy(d / "seq_01" / "000000.npy", [[1, 2], [3, 4]]), "must be a float array of metres"),
+     "poses.txt is not a readable file", "seq_00/poses.txt"),
+    (lambda d: (d / "seq_00" / "000000.jpg").unlink(), "frame 000000 is missing (its depth map 000000.npy is there)",
+     "seq_00"),
+    (lambda d: _write_npy(d / "seq_01" / "000000.npy", [[1, 2], [3, 4]]), "must be a float array of metres",
+     "seq_01/000000.npy"),
     (lambda d: _write_npy(d / "seq_01" / "000000.npy", -__import__("numpy").ones((64, 224), "float32")),
-     "holds negative values"),  # the validation sequence's maps (training reads no depth)
+     "holds negative values", "seq_01/000000.npy"),  # the validation sequence's maps (training reads no depth)
     (lambda d: [_write_npy(p, __import__("numpy").ones((224, 64), "float32")) for p in (d / "seq_01").glob("*.npy")],
-     "its depth maps are 224x64, a shape its 64x224 frames do not have"),
+     "its depth maps are 224x64, a shape its 64x224 frames do not have", "seq_01"),
 ])
-def test_data_that_a_reader_used_to_accept_or_misname(data, tmp_path, capsys, damage_it, needle):
+def test_data_that_a_reader_used_to_accept_or_misname(data, tmp_path, capsys, damage_it, needle, named):
     """A review's cases: a singular K, a split naming a sequence twice, poses.txt a folder, a missing first
     frame (blamed on poses.txt's line count), integer or negative depth, depth maps of another shape."""
     damage_it(data)
     status = cli(["train", "--data", str(data), "--out", str(tmp_path / "r"), *TRAIN, "--val-every", "1"])
     assert status == 1
-    assert needle in one_line_naming(capsys, "")
+    assert needle in one_line_naming(capsys, str(data / named))
 
 
 def test_a_split_file_with_a_byte_order_mark_is_read(data, tmp_path):

@@ -409,3 +409,19 @@ def test_resume_removes_a_best_pt_from_after_last_pt(tiny_world, tmp_path, capsy
     torch.save(best, run / "best.pt")
     train(opts(tiny_world, run, steps=3, resume=True))
     assert (run / "best.pt").exists()
+
+
+def test_load_frames_names_a_frame_of_another_size(tiny_world, tmp_path):
+    """One cam.txt holds for the stored size: a frame of another size was silently resized."""
+    import shutil
+
+    import cv2
+
+    from integrations.deepvo.data import load_frames
+    from integrations.world.layout import read_sequence
+
+    seq_dir = Path(shutil.copytree(tiny_world / "seq_00", tmp_path / "seq_00"))
+    frame = seq_dir / "000002.jpg"
+    cv2.imwrite(str(frame), cv2.resize(cv2.imread(str(frame)), (112, 32)))
+    with pytest.raises(ValueError, match=r"000002.jpg is 32x112, but the sequence's first frame 000000.jpg is 64x224"):
+        load_frames(read_sequence(seq_dir), SIZE)

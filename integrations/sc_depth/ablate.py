@@ -231,10 +231,20 @@ def _mean_odometry(odometry: dict, key: str) -> float:
 
 def read_run(folder: Path, planned: bool = False) -> dict | None:
     """One results.csv row from a run folder (None for a folder that is not a run); ``planned``: a run
-    of the plan, a pending row when its folder does not exist yet."""
+    of the plan, a pending row when its folder does not exist yet. A run file of the wrong structure
+    (``"depth": [1, 2]``, a number that is a string) is a ValueError naming the folder."""
     m = _FOLDER.match(folder.name)
     if not m or not (folder.is_dir() or planned):
         return None
+    try:
+        return _row(folder, m)
+    except (AttributeError, TypeError, KeyError, IndexError) as e:
+        raise ValueError(f"{folder}: a run file there (eval/metrics.json, result.json or log.csv) does not hold "
+                         f"what it should ({type(e).__name__}: {e})") from None
+
+
+def _row(folder: Path, m: re.Match) -> dict:
+    """:func:`read_run`'s row of a run folder whose name matched."""
     v = Variant.from_slug(m.group("slug"))
     row: dict = {"variant": v.label, "folder": folder.name, "aug": v.aug, "disabled": "+".join(v.disable),
                  "degree": f"{v.degree[0]}:{v.degree[1]:g}" if v.degree else "", "seed": int(m.group("seed")),
@@ -251,16 +261,6 @@ def read_run(folder: Path, planned: bool = False) -> dict | None:
     row["seconds"] = result.get("seconds", "")
     row["error"] = result.get("error") or ""
     return row
-
-
-def _read_run_named(folder: Path, planned: bool) -> dict | None:
-    """:func:`read_run`, with a run file of the wrong structure (``"depth": [1, 2]``, a number that is a
-    string) named in one line instead of a traceback from deep inside."""
-    try:
-        return read_run(folder, planned)
-    except (AttributeError, TypeError, KeyError, IndexError) as e:
-        raise ValueError(f"{folder}: a run file there (eval/metrics.json, result.json or log.csv) does not hold "
-                         f"what it should ({type(e).__name__}: {e})") from None
 
 
 FIELDS = ["variant", "folder", "aug", "disabled", "degree", "seed", "steps", *DEPTH_KEYS, *ODOMETRY_KEYS,
@@ -376,7 +376,7 @@ def collect(out: str | Path, codes: list[str] | None = None, folders: list[str] 
         raise FileNotFoundError(f"{runs}: no run folders (run an ablation into {out} first)")
     found = ((runs / name, True) for name in folders) if folders is not None else \
         ((f, False) for f in sorted(runs.iterdir()))
-    rows = [r for r in (_read_run_named(f, planned) for f, planned in found) if r is not None]
+    rows = [r for r in (read_run(f, planned) for f, planned in found) if r is not None]
     if not rows:
         raise FileNotFoundError(f"{runs}: no run folders named <variant>-s<seed>")
     with open(out / "results.csv", "w", newline="") as f:

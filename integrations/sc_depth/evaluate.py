@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, size_arg
+from ..args import DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, repeated, size_arg
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
@@ -133,9 +133,9 @@ def eval_protocol(data: str | Path, sequences: list[str] | None, vo_lengths, ali
     """What an evaluation with these options records in ``metrics.json``'s ``protocol`` (the sequences:
     the given ones, else the names in test.txt); the ablation runner compares finished runs with it."""
     names = list(sequences or read_split(data, "test", required=True))
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:  # its depth would count twice and its odometry once
-        raise ValueError(f"--sequences names {', '.join(repeated)} more than once")
+    twice = repeated(names)
+    if twice:  # its depth would count twice and its odometry once
+        raise ValueError(f"--sequences names {', '.join(twice)} more than once")
     return {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
             "sequences": names}
 

@@ -208,16 +208,6 @@ def _check_poses(name: str, poses: Any, min_frames: int = 1) -> np.ndarray:
     return arr.copy()
 
 
-def _inverse(poses: np.ndarray) -> np.ndarray:
-    """Inverse of (..., 4, 4) transforms, by ``np.linalg.inv`` as the KITTI devkit inverts them.
-
-    Not the rigid shortcut [R^T -R^T t]: that is the inverse only of an exactly orthonormal R, and a
-    pose file's R is orthonormal to its rounding (7 digits, or float32 products of a pose network),
-    which the arccos of the rotation angle used to turn into degrees of spurious drift.
-    """
-    return np.linalg.inv(poses)
-
-
 def _rotation_angle(poses: np.ndarray) -> np.ndarray:
     """Rotation angle (rad) of (..., 4, 4) transforms, the devkit's arccos((trace R - 1) / 2) computed
     as atan2(|vee(R - R^T)| / 2, (trace R - 1) / 2): the same angle for a rotation, but accurate near 0,
@@ -238,7 +228,7 @@ def relative_poses(poses: np.ndarray) -> np.ndarray:
         (N-1, 4, 4) float64 relative poses T_i_{i+1}.
     """
     p = _check_poses("relative_poses: poses", poses, min_frames=2)
-    return _inverse(p[:-1]) @ p[1:]
+    return np.linalg.inv(p[:-1]) @ p[1:]
 
 
 def chain_relative_poses(rel: np.ndarray) -> np.ndarray:
@@ -352,7 +342,7 @@ def from_first_pose(poses: np.ndarray) -> np.ndarray:
     """Camera-to-world poses re-expressed relative to the first one, ``inv(P_0) @ P_i`` (the first
     becomes the identity, as KITTI's ground truth starts); (N, 4, 4)."""
     poses = _check_poses("from_first_pose", poses)
-    return _inverse(poses[0]) @ poses
+    return np.linalg.inv(poses[0]) @ poses
 
 
 def align_trajectory(gt: np.ndarray, pred: np.ndarray, align: str = "scale") -> tuple[np.ndarray, float]:
@@ -482,10 +472,15 @@ def odometry_metrics(
 
 
 def _rel_error(gt: np.ndarray, pred: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """(K, 4, 4) error poses ``inv(inv(gt_i) gt_j) @ (inv(pred_i) pred_j)`` for index arrays i, j."""
-    d_gt = _inverse(gt[i]) @ gt[j]
-    d_pred = _inverse(pred[i]) @ pred[j]
-    return _inverse(d_gt) @ d_pred
+    """(K, 4, 4) error poses ``inv(inv(gt_i) gt_j) @ (inv(pred_i) pred_j)`` for index arrays i, j.
+
+    General inverses, as the KITTI devkit's, never the rigid shortcut [R^T, -R^T t]: a pose file's R is
+    orthonormal only to its rounding (7 digits, a float32 network output), and the shortcut's error
+    came out as degrees of rotation drift (this module's poses all go through ``np.linalg.inv``).
+    """
+    d_gt = np.linalg.inv(gt[i]) @ gt[j]
+    d_pred = np.linalg.inv(pred[i]) @ pred[j]
+    return np.linalg.inv(d_gt) @ d_pred
 
 
 # ----------------------------------------------------------------------------------------------- plots

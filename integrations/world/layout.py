@@ -71,9 +71,9 @@ def read_split(root: str | Path, split: str, required: bool = False) -> list[str
     if not path.is_file():
         raise FileNotFoundError(f"split file {path} not found (expected one scene folder name a line)")
     names = [line.strip() for line in _read_text(path, "one scene folder name a line").splitlines() if line.strip()]
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:  # it would be trained on or evaluated twice
-        raise ValueError(f"split file {path} lists {', '.join(repeated)} more than once")
+    twice = args.repeated(names)
+    if twice:  # it would be trained on or evaluated twice
+        raise ValueError(f"split file {path} lists {', '.join(twice)} more than once")
     if required and not names:
         raise ValueError(f"split file {path} lists no scene folders (expected one name a line)")
     return names

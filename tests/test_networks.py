@@ -523,3 +523,16 @@ def test_eval_decoder_takes_the_phases_only_on_maps_of_phase_min_pixels_or_more(
         dec(_random_features(1, 64, 224, torch.float32))
     assert seen == [8 * 28, 16 * 56, 32 * 112]  # the 2x7 and 4x14 maps run the release's operations
     assert all(p >= DepthDecoder.phase_min_pixels for p in seen)
+
+
+def test_eval_path_elu_is_elu_to_float_rounding():
+    from integrations.sc_depth.model.networks import _elu_
+
+    x = torch.cat([torch.linspace(-30, 5, 200_001), -torch.logspace(-30, 1, 10_001), torch.randn(100_000)])
+    out = _elu_(x.clone())
+    assert (out - F.elu(x)).abs().max().item() <= 2.0 ** -24
+    assert torch.equal(out[x >= 0], x[x >= 0])  # exact where ELU is the identity
+    special = torch.tensor([float("nan"), float("inf"), -float("inf"), 0.0, -50.0])
+    torch.testing.assert_close(_elu_(special.clone()), F.elu(special), equal_nan=True, rtol=0, atol=0)
+    y = torch.randn(3, 4)
+    assert _elu_(y) is y  # in place, as the block's nn.ELU(inplace=True)

@@ -90,6 +90,18 @@ class _Conv3x3(nn.Module):
 _PHASE_ROWS = ((1.0, 0.0, 0.0), (0.0, 1.0, 1.0)), ((1.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
+def _elu_(x: Tensor) -> Tensor:
+    """ELU of ``x`` in place (alpha 1), as ``exp(min(x, 0)) - 1 + max(x, 0)``: the eval path's ELU.
+
+    PyTorch's CPU ELU evaluates ``expm1``, several times slower than ``exp``: ``F.elu`` takes 2.1 ms
+    on the 16x128x416 map of the finest level, this 1.5 ms with its clamps and adds (1 thread, Zen 3).
+    The difference from ``F.elu`` is ``exp``'s rounding near 1: at most 2^-24 (6e-8) absolute for
+    x < 0 (measured over 3e6 values), none for x >= 0; NaN and +-inf map as in ``F.elu``.
+    """
+    neg = x.clamp(max=0).exp_().sub_(1)
+    return x.clamp_(min=0).add_(neg)
+
+
 class _ConvBlock(nn.Module):
     """``_Conv3x3`` followed by ELU (Monodepth2's ``ConvBlock``)."""
 
@@ -101,6 +113,10 @@ class _ConvBlock(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.nonlin(self.conv(x))
+
+    def forward_eval(self, x: Tensor) -> Tensor:
+        """``forward(x)`` with the eval path's ELU (:func:`_elu_`); for use without autograd."""
+        return _elu_(self.conv(x))
 
     def forward_upsampled(self, x: Tensor, skip: Tensor | None) -> Tensor:
         """``forward(cat([nearest_x2(x), skip]))`` without building the upsampled tensor.
@@ -131,7 +147,7 @@ class _ConvBlock(nn.Module):
             for c in (0, 1):
                 k = 2 * a + c
                 put(grid[:, :, :, a, :, c], phases[:, k * o:(k + 1) * o, a:a + h, c:c + w])
-        return self.nonlin(out)
+        return _elu_(out)
 
     def _split_weight(self, weight: Tensor, ca: int) -> tuple[Tensor, Tensor | None]:
         """The four 2x2 kernels of the upsampled channels, (4 * out, ca, 2, 2), and the skip channels'
@@ -175,12 +191,13 @@ class DepthDecoder(nn.Module):
 
     Without autograd (``torch.is_grad_enabled()`` false: ``torch.no_grad``, ``inference_mode``;
     whatever ``module.training`` says), with nearest upsampling and ``fast_eval`` true (the
-    default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`
-    and, on the CPU, each disparity head as :meth:`_Conv3x3.forward_taps`: the same sums of products in
-    another order, so the results differ from the release's operations by float rounding only.
-    With autograd on (training), and always with ``decoder.fast_eval = False``, the release's
-    operations run, bit-identical to it. Forward hooks on those blocks and on the heads do not
-    fire on the eval path (their modules are not called).
+    default), each upsample + concatenate + ConvBlock runs as :meth:`_ConvBlock.forward_upsampled`,
+    on the CPU each disparity head as :meth:`_Conv3x3.forward_taps` (the same sums of products in
+    another order), and every ELU as :func:`_elu_` (through ``exp``): the results differ from the
+    release's operations by float rounding only. With autograd on (training), and always with
+    ``decoder.fast_eval = False``, the release's operations run, bit-identical to it. Forward hooks
+    on the ConvBlocks and on the heads do not fire on the eval path (those modules are not called;
+    the convolutions inside the ``upconv (i, 0)`` blocks are).
     """
 
     alpha = 10.0
@@ -219,13 +236,15 @@ class DepthDecoder(nn.Module):
         phases = self.fast_eval and self.upsample_mode == "nearest" and not torch.is_grad_enabled()  # class doc
         taps = phases and x.device.type == "cpu"  # the heads' fast path closes a gap of the CPU kernels
         for k, i in enumerate(range(4, -1, -1)):
-            x = self.decoder[2 * k](x)
+            first, second = self.decoder[2 * k], self.decoder[2 * k + 1]
+            x = first.forward_eval(x) if phases else first(x)
             skip = features[i - 1] if i > 0 else None
             if phases and x.shape[-2] * x.shape[-1] >= self.phase_min_pixels:
-                x = self.decoder[2 * k + 1].forward_upsampled(x, skip)
+                x = second.forward_upsampled(x, skip)
             else:
                 x = self._upsample(x)
-                x = self.decoder[2 * k + 1](x if skip is None else torch.cat([x, skip], dim=1))
+                x = x if skip is None else torch.cat([x, skip], dim=1)
+                x = second.forward_eval(x) if phases else second(x)
             if i in self.scales and (i == 0 or not finest_only):
                 head = self.decoder[10 + i]
                 z = head.forward_taps(x) if taps else head(x)

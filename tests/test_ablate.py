@@ -106,6 +106,10 @@ def test_dry_run_lines_work_when_run_and_collect_merges_them(tiny_world, tmp_pat
     (run / "eval" / "metrics.json").unlink()
     subprocess.run(["bash", "-c", none_line], cwd=ROOT, check=True, capture_output=True)
     assert (run / "eval" / "metrics.json").is_file()
+    # killed while eval wrote metrics.json: evaluated again (was: a damaged file counted as done)
+    (run / "eval" / "metrics.json").write_text('{"depth": {"abs_')
+    subprocess.run(["bash", "-c", none_line], cwd=ROOT, check=True, capture_output=True)
+    assert ablate.is_done(run)
 
 
 def test_a_run_killed_with_best_pt_but_no_last_pt_starts_afresh(tiny_world, tmp_path):

@@ -487,14 +487,21 @@ def _check_train_opts(rest: list[str], data: str):
 
 def dry_run_line(job: Job, args: argparse.Namespace, rest: list[str], eval_opts: list[str]) -> str:
     """One shell line per run that can be run again after it was killed or preempted: it skips a run
-    whose evaluation exists, resumes one that has last.pt, and starts one afresh otherwise (removing
-    the checkpoints left without last.pt, as the runner's ``clear_unresumable`` does)."""
+    whose evaluation exists (a ``metrics.json`` that holds a JSON object, as :func:`is_done`; one cut
+    short while being written is evaluated again), resumes one that has last.pt, and starts one
+    afresh otherwise (removing the checkpoints left without last.pt, as the runner's
+    ``clear_unresumable`` does)."""
     py = [args.python, "-m", "integrations.sc_depth"]
     f = shlex.quote(str(job.folder))
     train = shlex.join([*py, "train", *train_argv(job, args.data, args.preset, rest)])
     evaluate = shlex.join([*py, "eval", *eval_argv(job, args.data, eval_opts)])
-    return (f"[ -f {f}/eval/metrics.json ] || {{ if [ -f {f}/last.pt ]; then {train} --resume; "
+    done = shlex.join([args.python, "-c", _DONE_CHECK, f"{job.folder}/eval/metrics.json"])
+    return (f"{done} 2>/dev/null || {{ if [ -f {f}/last.pt ]; then {train} --resume; "
             f"else rm -f {f}/*.pt; {train}; fi && {evaluate}; }}")
+
+
+# the dry-run lines' test for a finished evaluation: exit status 0 only for a JSON object
+_DONE_CHECK = "import json, sys; sys.exit(not isinstance(json.load(open(sys.argv[1], 'rb')), dict))"
 
 
 def main(argv: list[str]) -> int:

@@ -319,6 +319,23 @@ def test_finished_runs_evaluated_with_other_eval_options_are_not_reused(done, ti
     assert needle in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("edit,needle", [({"protocol": {"size": [32, 64]}}, "size [32, 64] (now ["),
+                                         ({"tta": {"n": 4, "aug": "flip"}}, "tta {'n': 4, 'aug': 'flip'} (now None)")])
+def test_runs_evaluated_again_by_hand_at_another_size_or_with_tta_are_not_reused(done, tiny_world, tmp_path, edit,
+                                                                                   needle, capsys):
+    import json
+
+    out = _copy_of(done, tmp_path)
+    path = out / "runs" / "all-s0" / "eval" / "metrics.json"
+    metrics = json.loads(path.read_text())
+    assert metrics["protocol"]["size"] == [64, 96]  # TINY's --size, recorded by eval
+    for key, value in edit.items():
+        metrics[key] = {**(metrics[key] or {}), **value}
+    path.write_text(json.dumps(metrics))
+    assert ablate.main(_argv(tiny_world, out)) == 2  # was reused: the protocol had no size, tta was not compared
+    assert needle in capsys.readouterr().err
+
+
 def test_threads_set_the_thread_count_of_in_process_runs(done, tiny_world, tmp_path, monkeypatch):
     import torch
 

@@ -563,29 +563,38 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}
 
 
-def eval_protocol(args: argparse.Namespace) -> dict:
+def eval_protocol(args: argparse.Namespace, size: tuple[int, int]) -> dict:
     """What this command's evals would record in ``metrics.json``'s ``protocol`` (they run without
-    --garg-crop)."""
+    --garg-crop and --size, so at the training ``size``)."""
     from ..args import csv_arg, length_list_arg
     from .evaluate import eval_protocol as protocol
 
-    return protocol(args.data, csv_arg(args.eval_sequences) if args.eval_sequences else None,
-                    length_list_arg(args.vo_lengths), args.align, garg_crop=False)
+    return {**protocol(args.data, csv_arg(args.eval_sequences) if args.eval_sequences else None,
+                       length_list_arg(args.vo_lengths), args.align, garg_crop=False),
+            "size": [int(n) for n in size]}
 
 
 def evaluated_differences(job: Job, want: dict) -> dict:
-    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``, and no ``--garg-crop``;
-    ``want``: :func:`eval_protocol`)
-    in which a finished run's ``metrics.json`` differs ({} when it records none of them: an older eval)."""
-    protocol = read_json(job.folder / "eval" / "metrics.json").get("protocol") or {}
-    return {k: (protocol[k], v) for k, v in want.items() if k in protocol and protocol[k] != v}
+    """The eval options (``--align``, ``--vo-lengths``, ``--eval-sequences``, the size, and no
+    ``--garg-crop``; ``want``: :func:`eval_protocol`) in which a finished run's ``metrics.json``
+    differs (those it does not record are not compared: an older eval), and a test-time
+    augmentation, which the runner's evals do not use."""
+    metrics = read_json(job.folder / "eval" / "metrics.json")
+    protocol = metrics.get("protocol") or {}
+    differ = {k: (protocol[k], v) for k, v in want.items() if k in protocol and protocol[k] != v}
+    if metrics.get("tta"):
+        differ["tta"] = (metrics["tta"], None)
+    return differ
 
 
 def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str]) -> int:
     from tqdm import tqdm
 
+    from .options import train_options
+
     done = [j for j in jobs if is_done(j.folder)]
-    protocol = eval_protocol(args) if done else {}
+    size = train_options(train_argv(jobs[0], args.data, args.preset, rest)).size if done else (0, 0)
+    protocol = eval_protocol(args, size) if done else {}
     stale = [(j, d) for j in done if (d := planned_differences(j, args.data, args.preset, rest)
                                       | evaluated_differences(j, protocol))]
     if stale:

@@ -131,7 +131,8 @@ def _depth(gts: list[np.ndarray], preds: list[np.ndarray], garg_crop: bool) -> d
 
 def eval_protocol(data: str | Path, sequences: list[str] | None, vo_lengths, align: str, garg_crop: bool) -> dict:
     """What an evaluation with these options records in ``metrics.json``'s ``protocol`` (the sequences:
-    the given ones, else the names in test.txt); the ablation runner compares finished runs with it."""
+    the given ones, else the names in test.txt), but for the input size, which :func:`evaluate` adds
+    as ``"size": [H, W]`` once it knows it; the ablation runner compares finished runs with it."""
     names = list(sequences or read_split(data, "test", required=True))
     twice = repeated(names)
     if twice:  # its depth would count twice and its odometry once
@@ -157,7 +158,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
         except (TypeError, ValueError) as e:
             raise ValueError(f"{ckpt_path}: its options say size {size!r} ({e}); pass --size HxW") from None
     size = tuple(size)
-    protocol = eval_protocol(data, sequences, vo_lengths, align, garg_crop)
+    protocol = {**eval_protocol(data, sequences, vo_lengths, align, garg_crop), "size": [int(n) for n in size]}
     names = protocol["sequences"]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

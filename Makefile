@@ -39,8 +39,8 @@ demo: $(STAMP)
 	OMP_NUM_THREADS=$(THREADS) $(BIN)/python examples/demo.py
 
 bench: $(STAMP)
-	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/augment.py
-	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/train_step.py
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/augment.py --threads $(THREADS)
+	OMP_NUM_THREADS=$(THREADS) $(BIN)/python benchmarks/train_step.py --threads $(THREADS)
 
 clean:
 	rm -rf $(VENV) runs data examples/out

@@ -45,7 +45,8 @@ Two more tables:
   (mean, count and standard deviation over the copies that saw each pixel), on a small
   convolutional model, with the model's own time for reference. Both draw from the same
   distribution with the same seed, but not the same draws: ``tta`` draws its 7 augmented copies
-  as one batch of 7B samples, the separate calls 7 batches of B.
+  as one batch of 7B samples, the separate calls 7 batches of B. This table takes
+  ``max(5, --repeats // 3)`` repeats (10 at the default 30, 13 at 40), since each call runs the model 8 times.
 
 ``--stages`` prints instead what each stage of the preset costs (the preset with that stage's
 transforms at p = 0, so that every other transform draws the same values, freed memory kept) and the kornia / augundo ratio the whole
@@ -309,16 +310,16 @@ def bench_stages(device: str, args) -> None:
         return lambda: pipe(batch, generator=gen)[1].undo(pred)
 
     every = [c for codes in STAGES.values() for c in codes]
-    fns = {"augundo": variant(()), **{f"without {k}": variant(v) for k, v in STAGES.items()},
+    fns = {"augundo": variant(()), **{f"{k} at p = 0": variant(v) for k, v in STAGES.items()},
            "nothing applied (checks, record, undo)": variant(every), "floor": bench_floor(batch, pred, args.repeats + 3)}
     if args.kornia:
         fns["kornia"] = bench_kornia(batch, pred)
     r = timed(fns, args.repeats, device)
     print(f"\nstages of kitti-completion + undo ({device}; each row: the preset with those codes at p = 0)")
-    print(f"{'':<48}{'ms':>8}{'stage ms':>10}{'kornia / rest':>15}")
+    print(f"{'':<48}{'ms':>8}{'stage ms':>10}{'kornia / this':>15}")
     for name, ms in r.items():
-        stage = r["augundo"] - ms if name.startswith("without") else None
-        ratio = f"{r['kornia'] / ms:>15.2f}" if "kornia" in r and name.startswith(("augundo", "without")) else ""
+        stage = r["augundo"] - ms if name.endswith("at p = 0") else None
+        ratio = f"{r['kornia'] / ms:>15.2f}" if "kornia" in r and (name == "augundo" or stage is not None) else ""
         print(f"{name:<48}{ms:>8.1f}" + (f"{stage:>10.1f}" if stage is not None else f"{'':>10}") + ratio)
 
 

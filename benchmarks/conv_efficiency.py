@@ -4,13 +4,17 @@ A training-step speed-up can only come from doing the same arithmetic faster or 
 of it. This script measures the first on the machine it runs on:
 
 1. the **ceiling**: the multiply-accumulates per second of a large float32 matrix product
-   (``torch.mm``, 2048 x 2048, MKL), at the same thread count;
+   (``torch.mm``, 2048 x 2048, MKL), at the same thread count, timed after each layer's
+   timings (so in the same stretch of the machine's noise as the layers), median over all;
 2. **every convolution of one training step** (the depth net on 3 frames, the pose net on 4 pairs,
    train mode, ``--size`` and ``--batch-size`` as the trainer would use them), found with forward
    hooks on the project's networks: each distinct layer is timed alone, forward and forward +
-   backward (weight gradient, and input gradient where the step needs one), medians of
-   ``--repeats``, its multiply-accumulates counted exactly (output pixels x in/groups x out x kh x kw;
-   backward = 2x forward, or 1x where no input gradient is needed);
+   backward (weight gradient, and input gradient where the step needs one; gradients cleared
+   before each backward, as the trainer's ``zero_grad`` does), medians of ``--repeats``, its
+   multiply-accumulates counted exactly (output pixels x in/groups x out x kh x kw; backward = 2x
+   forward, or 1x where no input gradient is needed). The depth net's three coarse disparity heads
+   run forward only: the step's loss reads the finest scale alone (SC-Depth v1, ``num_scales`` 1),
+   so no gradient reaches them;
 3. the **estimate**: the step's convolution time at the measured rates against the same arithmetic
    at the ``torch.mm`` rate. ``best possible`` is the factor a convolution kernel running at that
    rate would give the convolutions, and ``step estimate`` what that would give the whole step of
@@ -42,8 +46,8 @@ from integrations.sc_depth.model.networks import DispResNet, PoseResNet  # noqa:
 DEPTH_CALLS, POSE_CALLS = 3, 4  # SC-Depth v1's step: depth of tgt + 2 refs; pose both ways for 2 refs
 
 
-def gemm_rate(n: int = 2048, repeats: int = 5) -> float:
-    """Multiply-accumulates per second of an n x n float32 ``torch.mm`` (median of repeats) at torch's threads."""
+def gemm_times(n: int = 2048, repeats: int = 5) -> list[float]:
+    """Seconds of each of ``repeats`` n x n float32 ``torch.mm`` calls at torch's threads (after one warm-up)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     torch.mm(a, b)
     times = []
@@ -51,11 +55,13 @@ def gemm_rate(n: int = 2048, repeats: int = 5) -> float:
         t = time.perf_counter()
         torch.mm(a, b)
         times.append(time.perf_counter() - t)
-    return n ** 3 / statistics.median(times)
+    return times
 
 
 def step_convolutions(size: tuple[int, int], batch: int) -> list[dict]:
-    """Each conv layer of one step: its module, input shape, whether it needs an input gradient, calls."""
+    """Each conv layer of one step: its module, input shape, whether it needs an input gradient, whether
+    the step runs its backward at all (not for the depth net's coarse heads: the loss reads the finest
+    disparity alone), calls."""
     found: list[dict] = []
 
     def record(calls: int):
@@ -70,9 +76,14 @@ def step_convolutions(size: tuple[int, int], batch: int) -> list[dict]:
             (PoseResNet(18).train(), POSE_CALLS, (torch.rand(batch, 3, h, w), torch.rand(batch, 3, h, w))))
     for net, calls, inputs in nets:
         handles = [m.register_forward_hook(record(calls)) for m in net.modules() if isinstance(m, nn.Conv2d)]
-        net(*inputs)
+        out = net(*inputs)
         for handle in handles:
             handle.remove()
+        (out[0] if isinstance(out, list) else out).sum().backward()  # the step's loss: the finest disparity
+    for layer in found:
+        layer["backward"] = layer["conv"].weight.grad is not None
+    for net, _, _ in nets:
+        net.zero_grad(set_to_none=True)
     return found
 
 
@@ -99,17 +110,23 @@ def forward_macs(net: nn.Module, *inputs: torch.Tensor) -> int:
 
 
 def time_layer(layer: dict, repeats: int) -> tuple[float, float]:
-    """Median seconds of the layer's forward alone (no graph), and of a forward + backward."""
+    """Median seconds of the layer's forward alone (no graph), and of a forward + backward (its
+    forward recording the graph, for a layer whose backward the step does not run)."""
     conv: nn.Conv2d = layer["conv"]
     x = torch.randn(layer["shape"], requires_grad=layer["grad_input"])
     grad = torch.randn(layer["out"])
+    backward = layer["backward"]
     fwd, both = [], []
     for r in range(repeats + 1):
+        x.grad = None  # each backward writes fresh gradients, as after the trainer's zero_grad
+        conv.zero_grad(set_to_none=True)
         t = time.perf_counter()
         with torch.no_grad():
             conv(x)
         t1 = time.perf_counter()
-        conv(x).backward(grad)
+        y = conv(x)
+        if backward:
+            y.backward(grad)
         t2 = time.perf_counter()
         if r:  # the first round warms up
             fwd.append(t1 - t)
@@ -131,22 +148,26 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
-    ceiling = gemm_rate(args.ceiling_size)
     layers = step_convolutions(args.size, args.batch_size)
     print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "
           f"{args.size[0]}x{args.size[1]}, batch {args.batch_size}")
-    print(f"ceiling: torch.mm {args.ceiling_size}^3 float32 = {ceiling / 1e9:.1f} GMAC/s")
     print(f"{'layer (in -> out, kernel, input)':54s} {'calls':>5s} {'fwd GMAC/s':>10s} {'bwd GMAC/s':>10s}")
     conv_time = total_macs = 0.0
+    mm_times: list[float] = []
     for layer in layers:
         conv = layer["conv"]
         fwd_s, both_s = time_layer(layer, args.repeats)
+        mm_times += gemm_times(args.ceiling_size, 1)  # the ceiling, in the same stretch of time as the layer
         m = conv_macs(conv, layer["out"])
-        bwd_m = m * (2 if layer["grad_input"] else 1)
+        bwd_m = m * (2 if layer["grad_input"] else 1) if layer["backward"] else 0
         conv_time += layer["calls"] * both_s  # a step call: the forward (recording the graph), then the backward
         total_macs += layer["calls"] * (m + bwd_m)
         name = f"{conv.in_channels}->{conv.out_channels} {conv.kernel_size[0]}x{conv.kernel_size[1]} {layer['shape']}"
-        print(f"{name:54s} {layer['calls']:5d} {m / fwd_s / 1e9:10.1f} {bwd_m / max(both_s - fwd_s, 1e-9) / 1e9:10.1f}")
+        bwd_rate = f"{bwd_m / max(both_s - fwd_s, 1e-9) / 1e9:10.1f}" if bwd_m else f"{'(none)':>10s}"
+        print(f"{name:54s} {layer['calls']:5d} {m / fwd_s / 1e9:10.1f} {bwd_rate}")
+    ceiling = args.ceiling_size ** 3 / statistics.median(mm_times)
+    print(f"ceiling: torch.mm {args.ceiling_size}^3 float32 = {ceiling / 1e9:.1f} GMAC/s "
+          f"(median of {len(mm_times)}, one after each layer)")
     at_ceiling = total_macs / ceiling
     print(f"step's convolutions: {total_macs / 1e9:.2f} GMAC in {conv_time:.3f} s measured "
           f"= {total_macs / conv_time / 1e9:.1f} GMAC/s, {total_macs / conv_time / ceiling:.0%} of the ceiling")

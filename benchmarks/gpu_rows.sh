@@ -6,7 +6,8 @@
 #   PY=python3 bash benchmarks/gpu_rows.sh DIR      # where there is no .venv (kornia missing: its column is left out)
 #   ALLOW_CPU=1 DEVICE=cpu SMALL=1 bash benchmarks/gpu_rows.sh DIR   # a smoke run of this script on a CPU
 #
-# augment.py and prune_speed.py time the CPU rows too and add the CUDA rows by themselves;
+# augment.py times the CPU rows too and adds the CUDA rows by itself; prune_speed.py times the CUDA
+# tables alone (--devices cuda);
 # train_step.py times the SC-Depth step on DEVICE at 128x416 and 256x832 (the release's size).
 set -u
 DIR=$(realpath -m -- "${1:?usage: bash benchmarks/gpu_rows.sh DIR}")  # relative to where it is called from
@@ -38,8 +39,10 @@ if [ -n "${SMALL:-}" ]; then  # the smoke run: the smallest inputs each script t
   run train_step 300 benchmarks/train_step.py --device "$DEVICE" --size 64x96 --batch-size 1 --repeats 1
 else
   run augment 150 benchmarks/augment.py --repeats "$REPEATS" --allocator keep
-  run prune_speed_128x416 60 benchmarks/prune_speed.py --size 128x416 --repeats "$REPEATS"
-  run prune_speed_256x832 60 benchmarks/prune_speed.py --size 256x832 --repeats "$REPEATS"
+  # the CUDA tables alone: the CPU table there would be multi-threaded (BENCHMARKS.md's are 1 thread)
+  # and, at 256x832, could use up the time limit before the CUDA rows
+  run prune_speed_128x416 60 benchmarks/prune_speed.py --size 128x416 --repeats "$REPEATS" --devices cuda
+  run prune_speed_256x832 60 benchmarks/prune_speed.py --size 256x832 --repeats "$REPEATS" --devices cuda
   run train_step_128x416 60 benchmarks/train_step.py --device "$DEVICE" --size 128x416 --repeats 10
   run train_step_256x832 60 benchmarks/train_step.py --device "$DEVICE" --size 256x832 --repeats 10
 fi

@@ -47,7 +47,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from conv_efficiency import forward_macs  # noqa: E402
 
-from integrations.args import size_arg  # noqa: E402
+from integrations.args import csv_arg, size_arg  # noqa: E402
 from integrations.sc_depth.model.networks import DispResNet  # noqa: E402
 from integrations.sc_depth.pruning import Pruner  # noqa: E402
 from integrations.sc_depth.pruning.shrink import kept_channels, shrink  # noqa: E402
@@ -129,9 +129,10 @@ def report(device: str, nets: dict[str, DispResNet], x: torch.Tensor, repeats: i
     if device == "cpu":  # the arithmetic ceiling, timed in the same rounds as the networks (same noise)
         a, b = torch.randn(GEMM_N, GEMM_N), torch.randn(GEMM_N, GEMM_N)
         calls["torch.mm"] = lambda: torch.mm(a, b)
-    ms = time_all(calls, x.is_cuda, repeats)
+    ms = time_all(calls, x.is_cuda, repeats)  # on CUDA with cuDNN's default TF32 setting (printed below)
     params = {k: sum(p.numel() for p in n.parameters()) for k, n in nets.items()}
-    print(f"\n{device}: input {tuple(x.shape)}, medians of {repeats} interleaved repeats")
+    tf32 = f", cuDNN TF32 {'on' if torch.backends.cudnn.allow_tf32 else 'off'}" if x.is_cuda else ""
+    print(f"\n{device}: input {tuple(x.shape)}, medians of {repeats} interleaved repeats{tf32}")
     print("| variant | parameters | depth net ms | dense / variant | encoder ms | dense / variant |")
     print("|---|---|---|---|---|---|")
     for k in nets:
@@ -169,14 +170,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sparsity", type=float, default=0.556)
     p.add_argument("--onednn", action="store_true",
                    help="CPU: also time dense and filter shrunk with oneDNN forced on the encoders' 3x3 convolutions")
+    p.add_argument("--devices", type=csv_arg, default=["cpu", "cuda"], metavar="D1,D2",
+                   help="the tables to time: cpu, cuda (default: cpu,cuda; cuda only where a GPU is present)")
     a = p.parse_args(argv)
+    bad = [d for d in a.devices if d not in ("cpu", "cuda")]
+    if bad or not a.devices:
+        p.error(f"--devices: choose from cpu, cuda (got {','.join(a.devices) or 'none'})")
+    if a.devices == ["cuda"] and not torch.cuda.is_available():
+        p.error("--devices cuda: no CUDA device here")
     print(f"torch {torch.__version__}, {platform.machine()}, {os.cpu_count()} CPUs, "
           f"torch threads {torch.get_num_threads()} (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
           f"sparsity {a.sparsity}")
     nets = variants(a.sparsity)
     x = torch.rand(a.batch_size, 3, *a.size, generator=torch.Generator().manual_seed(0))
-    report("cpu", nets, x, a.repeats, onednn=a.onednn and torch.backends.mkldnn.is_available())
-    if torch.cuda.is_available():
+    if "cpu" in a.devices:
+        report("cpu", nets, x, a.repeats, onednn=a.onednn and torch.backends.mkldnn.is_available())
+    if "cuda" in a.devices and torch.cuda.is_available():
         report("cuda", nets, x, a.repeats)
     return 0
 

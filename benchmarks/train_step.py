@@ -10,18 +10,23 @@ Variants (augundo mode, same batch, same initial weights, interleaved in a rotat
 ``Adam foreach (before)`` (the optimiser before the fused Adam became the default),
 ``1 thread`` (``torch.set_num_threads(1)`` for the baseline step), and with ``--compile``,
 ``compiled`` (``torch.compile`` of both networks; compile time excluded). Validation: 32 frames
-through the depth net under ``torch.no_grad`` against ``torch.inference_mode``. Last, the
-baseline again with freed memory kept (``train --malloc keep``, ``integrations.memory``): glibc's
-setting cannot be undone in a process, so that row is timed after all the others, with the same
-repeats; both baseline rows print their page faults per step. Every other row, and the modes
-table, use the C library's default malloc (the benchmark does not go through the CLI).
+through the depth net under ``torch.no_grad`` against ``torch.inference_mode``. These rows run
+with the C library's default malloc: ``baseline`` is the step as it was before ``train --malloc
+keep`` (``integrations.memory``) became the trainer's default. Last, the baseline again with freed
+memory kept (today's step): glibc's setting cannot be undone in a process, so that row is timed
+after all the others, with the same repeats; both baseline rows print their page faults per step.
+In the variants table "vs baseline" is baseline / variant (above 1: faster).
 
-Each mode gets its own Trainer (same seed, same initial weights) and the same batch of random
-frames; modes are interleaved repeat by repeat, in a rotating order, so machine noise hits all of
-them alike, and medians are reported. A step is the trainer's real ``train_step``: views, depth of 3 frames,
-undo (augundo), 4 pose passes, Eq. 3.8, backward, Adam. The augundo share times, on the same
-batch, what augundo adds to a step: augmenting the depth-net inputs and undoing their depth maps
-(the B targets by default; 3B frames with ``--augment-refs yes``), each depth map at full resolution.
+The modes table (without ``--variants``) runs with ``--malloc keep`` (the default, as
+``train``'s) or ``--malloc default``, set before anything is timed; "vs none" is mode / none
+(above 1: slower). Each mode gets its own Trainer (same seed, same initial weights) and the same
+batch of random frames; modes are interleaved repeat by repeat, in a rotating order, so machine
+noise hits all of them alike, and medians are reported. A step is the trainer's real
+``train_step``: views, depth of 3 frames, undo (augundo), 4 pose passes, Eq. 3.8, backward, Adam.
+The augundo share times, on the same batch, what augundo adds to a step: augmenting the depth-net
+inputs and undoing their depth maps (the B targets by default; 3B frames with ``--augment-refs
+yes``), each depth map at full resolution; the batch's snippet (on the device, the reference
+frames split out), which every mode builds, is made outside the timer.
 """
 from __future__ import annotations
 
@@ -127,7 +132,7 @@ def variants(args, data, batch) -> None:
         names.insert(1, kept)
     h, w = args.size
     print(f"\nvariants: augundo, batch {args.batch_size}, {h}x{w}, {args.threads} threads, medians of {args.repeats}")
-    print(f"{'variant':<40}{'s':>8}{'vs baseline':>13}{'page faults per step':>22}")
+    print(f"{'variant':<40}{'s':>8}{'vs baseline':>13}{'page faults per step':>22}  (baseline / variant: above 1 is faster)")
     for n in names:
         ref = med["val no_grad (32 frames)"] if n.startswith("val") else med["baseline"]
         extra = f"{faults[n]:>22.0f}" if n in faults else ""
@@ -157,13 +162,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compile", action="store_true", help="with --variants: also torch.compile (slow to compile)")
     p.add_argument("--augment-refs", type=yes_no_arg, default=False, metavar="yes|no",
                    help="augundo mode: augment the reference frames' depth-net inputs too (the trainer's default: no)")
+    p.add_argument("--malloc", choices=memory.MALLOC_CHOICES, default=None,
+                   help="the modes table's malloc, as train --malloc (default: keep, the trainer's default); "
+                        "--variants times both itself")
     args = p.parse_args(argv)
+    if args.variants and args.augment_refs:
+        p.error("--augment-refs yes applies to the modes table; --variants times the trainer's default (no)")
+    if args.variants and args.malloc is not None:
+        p.error("--variants times both mallocs itself (its last row keeps freed memory); leave out --malloc")
     torch.set_num_threads(args.threads)
     data = RandomTriplets(args.batch_size, args.size)
     batch = torch.utils.data.default_collate([data[i] for i in range(args.batch_size)])
     if args.variants:
         variants(args, data, batch)
         return 0
+    kept = memory.use_malloc(args.malloc or "keep")  # before the trainers allocate anything
     trainers = {m: Trainer(TrainOptions(aug=m, size=args.size, batch_size=args.batch_size, device=args.device,
                                         augment_refs=args.augment_refs,
                                         val_every=0, progress=False), train_set=data) for m in MODES}
@@ -175,10 +188,9 @@ def main(argv: list[str] | None = None) -> int:
 
     depths = [[torch.rand(args.batch_size, 1, *args.size, device=trainers["augundo"].device)] for _ in range(3)]
 
-    def augundo_overhead():  # the depth maps to undo (full resolution, as the step's scale 0) are made once, untimed
+    def augundo_overhead(snippet):  # the depth maps to undo (full resolution, as the step's scale 0) are made once
         t = trainers["augundo"]
-        views = make_views("augundo", Snippet.from_batch(batch, t.device), t.pipe, t.aug_generator,
-                           augment_refs=t.opts.augment_refs)
+        views = make_views("augundo", snippet, t.pipe, t.aug_generator, augment_refs=t.opts.augment_refs)
         views.undo(depths)
         sync()
 
@@ -189,13 +201,16 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(args.repeats):
         for m in MODES[r % len(MODES):] + MODES[:r % len(MODES)]:  # rotate the order: no position bias
             times[m].append(seconds(lambda: step(m)))
-        overhead.append(seconds(augundo_overhead))
+        snippet = Snippet.from_batch(batch, trainers["augundo"].device)  # every mode's work: untimed
+        sync()
+        overhead.append(seconds(lambda: augundo_overhead(snippet)))
     med = {m: statistics.median(v) for m, v in times.items()}
     ovh = statistics.median(overhead)
     h, w = args.size
+    malloc = "freed memory kept" if kept else "the C library's default malloc"
     print(f"torch {torch.__version__}, {platform.processor() or platform.machine()}, {args.device}, "
-          f"{args.threads} threads, batch {args.batch_size}, {h}x{w}, medians of {args.repeats}")
-    print(f"{'mode':<10}{'s/step':>8}{'vs none':>9}")
+          f"{args.threads} threads, batch {args.batch_size}, {h}x{w}, medians of {args.repeats}, {malloc}")
+    print(f"{'mode':<10}{'s/step':>8}{'vs none':>9}  (mode / none: above 1 is slower)")
     for m in MODES:
         print(f"{m:<10}{med[m]:>8.3f}{med[m] / med['none']:>9.3f}")
     print(f"augundo augment+undo: {ovh * 1e3:.1f} ms = {ovh / med['augundo']:.1%} of the augundo step")

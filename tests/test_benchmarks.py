@@ -53,6 +53,14 @@ def test_augment_benchmark_rows_with_and_without_freed_memory_kept():
 def test_train_step_benchmark_modes(capsys):
     out = _run("train_step", ["--size", "64x64", "--batch-size", "2", "--repeats", "1", "--threads", "1"], capsys)
     assert all(f"\n{m} " in out for m in ("none", "standard", "naive", "augundo")) and "of the augundo step" in out
+    assert "freed memory kept" in out  # the trainer's default malloc (conftest's stand-in here)
+
+
+@pytest.mark.parametrize("extra", [["--augment-refs", "yes"], ["--malloc", "default"]])
+def test_train_step_variants_refuse_options_they_would_ignore(extra, capsys):
+    with pytest.raises(SystemExit):
+        load_example("train_step", "benchmarks").main(["--variants", *extra])
+    assert "--variants" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -106,6 +114,11 @@ def test_conv_efficiency_counts_multiply_accumulates_exactly():
     assert bench.conv_macs(first["conv"], first["out"]) == 2 * 32 * 32 * 64 * 3 * 49
     block = next(x for x in layers if x["shape"] == (2, 64, 16, 16) and x["conv"].kernel_size == (3, 3))
     assert block["grad_input"] and bench.conv_macs(block["conv"], block["out"]) == 2 * 16 * 16 * 64 * 64 * 9
+    # the loss reads the finest disparity alone: the three coarse heads (1 output channel, not the finest) get
+    # no backward, every other layer does
+    heads = [x for x in layers if x["conv"].out_channels == 1]
+    assert [x["backward"] for x in heads] == [False, False, False, True]
+    assert all(x["backward"] for x in layers if x["conv"].out_channels != 1)
 
 
 def test_forward_macs_counts_what_runs():
@@ -164,12 +177,12 @@ def test_gpu_rows_script_runs_on_the_cpu_at_tiny_scale(tmp_path):
 
 def test_augment_benchmark_stages(capsys):
     out = _run("augment", ["--stages", "--repeats", "1", "--batch", "2", "--size", "32x64", "--threads", "1"], capsys)
-    assert "without colour (BRI CON SAT HUE)" in out and "nothing applied" in out and "kornia / rest" in out
+    assert "colour (BRI CON SAT HUE) at p = 0" in out and "nothing applied" in out and "kornia / this" in out
 
 
 def test_augment_floor_is_augundos_own_resampling_and_stages_keep_the_draws():
     """The floor resamples what augundo resamples (same matrices, same samples, views instead of
-    gathers); a stage "without X" sets X's transforms to p = 0, so the other transforms draw the
+    gathers); a stage "X at p = 0" sets X's transforms to p = 0, so the other transforms draw the
     same values as in the whole preset (removing them shifted every later draw)."""
     import augundo
 

@@ -226,11 +226,22 @@ def config_diff(a: argparse.Namespace, config: Path, seed: int, key: str | None 
                         patience=a.deepvo_patience)
         elif family == "sc_depth":
             want.update(SCDEPTH_FIXED)
-    return {k: c.get(k) for k, v in want.items() if c.get(k) != v}
+    diff = {k: c.get(k) for k, v in want.items() if c.get(k) != v}
+    if c.get("data") is not None and not same_folder(c["data"], a.data):  # the world it learned from
+        diff["data"] = c.get("data")
+    return diff
+
+
+def same_folder(recorded, data: Path) -> bool:
+    """Whether a run's recorded ``data`` folder is ``data``, both resolved (this study's runs record
+    it absolute; a relative one, of a --scdepth-root run, is taken from the current folder)."""
+    return recorded is not None and Path(str(recorded)).resolve() == Path(data).resolve()
 
 
 def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
-    """Runs already in OUT must have this study's settings (a finished one would be skipped, not retrained)."""
+    """Runs already in OUT must have this study's settings (a finished one would be skipped, not retrained);
+    the geometric VO's finished eval must be of this ``--data`` (an eval from before its metrics.json
+    recorded the folder is not checked)."""
     errors = []
     for job in jobs:
         if job.run is not None:
@@ -238,6 +249,10 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
             diff = config_diff(a, job.run / "config.json", int(seed), key)
             if diff:
                 errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
+        elif job.eval_dir is not None and (job.eval_dir / "metrics.json").is_file():
+            recorded = read_json(job.eval_dir / "metrics.json").get("data")
+            if recorded is not None and not same_folder(recorded, a.data):
+                errors.append(f"{job.eval_dir} was evaluated on another --data ({recorded}); choose another --out")
     return errors
 
 
@@ -343,12 +358,13 @@ def picture(a: argparse.Namespace, results: dict, path: Path) -> Path:
     axes = fig.subplots(1, len(tests), squeeze=False)[0]
     for ax, s in zip(axes, tests):
         gt = read_sequence(a.data / s).poses
+        gt = np.linalg.inv(gt[0]) @ gt  # from the first pose, as the predictions are aligned
         ax.plot(gt[:, 0, 3], gt[:, 2, 3], "-", color="k", lw=2.5, label="ground truth")
         for key in a.methods:
             for i, r in enumerate(results[key][a.align][s]):
                 pred = read_kitti_poses(r["file"])
                 pred = np.linalg.inv(pred[0]) @ pred
-                aligned, _ = align_trajectory(np.linalg.inv(gt[0]) @ gt, pred, a.align)
+                aligned, _ = align_trajectory(gt, pred, a.align)
                 ax.plot(aligned[:, 0, 3], aligned[:, 2, 3], "-", color=COLOURS[key], lw=1.0, alpha=0.8,
                         label=METHODS[key][0] if i == 0 else None)
         ax.set_title(f"{s} (align {a.align}, every seed)")

@@ -59,6 +59,15 @@ def test_degenerate_pairs_keep_the_previous_motion_or_stand_still(two_views):
     assert first[0].status == "few_features" and np.allclose(first[0].rel, np.eye(4))  # nothing before: identity
 
 
+def test_tracks_on_one_line_are_a_pair_without_an_essential_matrix():
+    from integrations.geometric_vo.vo import two_view
+
+    K = np.array([[130.0, 0, 110], [0, 123, 30], [0, 0, 1]])
+    p0 = np.stack([np.linspace(10, 200, 20), np.full(20, 30.0)], 1).astype(np.float32)  # one image row
+    p1 = (p0 + [5, 0]).astype(np.float32)
+    assert two_view(p0, p1, K, VOSettings()) == (None, "no_essential", 0)  # was: cv2.error out of the solver
+
+
 def test_eval_writes_the_files_of_every_vo_eval(tiny_world, tmp_path, capsys):
     out = tmp_path / "eval"
     assert cli(["eval", "--data", str(tiny_world), "--out", str(out), "--vo-lengths", "2,4,6"]) == 0

@@ -77,6 +77,12 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
     assert "deepvo-none-s0 was trained with other settings ({'steps': 2})" in capsys.readouterr().err
     assert ex.main([*argv, "--deepvo-width", "0.5"]) == 1  # and with other DeepVO options (was reused)
     assert "deepvo-none-s0 was trained with other settings ({'width': " in capsys.readouterr().err
+    other = tmp_path / "other_world"  # the same frames in another folder: another --data (was reused, and scored
+    shutil.copytree(world, other)    # the old trajectories against the new world's poses)
+    assert ex.main([*argv[:1], str(other), *argv[2:]]) == 1
+    err = capsys.readouterr().err
+    assert "deepvo-none-s0 was trained with other settings ({'data': " in err
+    assert "geometric/eval was evaluated on another --data" in err
     shutil.rmtree(root / "all-s1")
     assert ex.main(argv) == 1
     assert "all-s1/eval/metrics.json does not exist" in capsys.readouterr().err

@@ -46,8 +46,8 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
         seconds[name] = round(time.perf_counter() - start, 3)
         trajectories[name] = (seq.poses, poses)
         pairs[name] = status_counts(results)
-    extra = {"method": "geometric_vo", "settings": asdict(settings), "pairs": pairs, "seconds": seconds,
-             "size": list(size) if size else "stored"}
+    extra = {"method": "geometric_vo", "data": str(Path(data).resolve()), "settings": asdict(settings),
+             "pairs": pairs, "seconds": seconds, "size": list(size) if size else "stored"}
     return write_outputs(out, trajectories, tuple(vo_lengths), tuple(aligns), extra)
 
 

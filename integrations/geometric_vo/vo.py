@@ -138,11 +138,15 @@ def two_view(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, s: VOSettings) -> tu
         return None, "few_features", 0
     if float(np.median(np.linalg.norm(p1 - p0, axis=1))) < s.min_parallax:
         return np.eye(4), "no_motion", 0
-    E, mask = cv2.findEssentialMat(p0, p1, K, method=cv2.RANSAC, prob=s.ransac_prob, threshold=s.ransac_threshold)
-    if E is None or E.shape[0] < 3 or E.shape[1] != 3:
+    try:  # tracks on one line (a band of texture, a degenerate scene) fail an assertion inside OpenCV's solver
+        E, mask = cv2.findEssentialMat(p0, p1, K, method=cv2.RANSAC, prob=s.ransac_prob,
+                                       threshold=s.ransac_threshold)
+        if E is None or E.shape[0] < 3 or E.shape[1] != 3:
+            return None, "no_essential", 0
+        E = E[:3]  # several solutions come stacked (3k, 3): the first has the most RANSAC support
+        n, R, t, _ = cv2.recoverPose(E, p0, p1, K, mask=mask)
+    except cv2.error:
         return None, "no_essential", 0
-    E = E[:3]  # several solutions come stacked (3k, 3): the first has the most RANSAC support
-    n, R, t, _ = cv2.recoverPose(E, p0, p1, K, mask=mask)
     if n < s.min_inliers:
         return None, "few_inliers", int(n)
     forward = np.eye(4)  # x_1 = R x_0 + t: maps points of view 0 into view 1

@@ -10,6 +10,13 @@ import torch
 IMAGE_SLACK = 1e-6
 
 
+def image_slack(dtype: torch.dtype) -> float:
+    """How far outside [0, 1] an image of ``dtype`` may lie and be clamped: IMAGE_SLACK, or the
+    dtype's step above 1 where that is larger (float16: 2^-10, bfloat16: 2^-7), since there the
+    smallest overshoot is that step and -1e-6 itself is stored beyond -1e-6."""
+    return max(IMAGE_SLACK, float(torch.finfo(dtype).eps))
+
+
 def _tensor(name: str, x: object) -> torch.Tensor:
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -47,15 +54,16 @@ def _finite_range(name: str, x: torch.Tensor, low: float | None, high: float | N
 
 
 def _check_image(image: object) -> torch.Tensor:
-    """The image, clamped to [0, 1] when it overshoots by at most IMAGE_SLACK (a new tensor then)."""
+    """The image, clamped to [0, 1] when it overshoots by at most :func:`image_slack` (a new tensor then)."""
     image = _tensor("image", image)
     if image.ndim != 4 or image.shape[1] != 3:
         raise ValueError(f"image must be (B,3,H,W), got shape {tuple(image.shape)}")
     lo, hi = _extremes("image", image)
-    if lo < -IMAGE_SLACK:
-        raise ValueError(f"image must be >= 0.0 (values down to -{IMAGE_SLACK:g} are clamped), found {show(lo, image.dtype)}")
-    if hi > 1.0 + IMAGE_SLACK:
-        raise ValueError(f"image must be <= 1.0 (values up to 1 + {IMAGE_SLACK:g} are clamped), found {show(hi, image.dtype)}")
+    slack = image_slack(image.dtype)
+    if lo < -slack:
+        raise ValueError(f"image must be >= 0.0 (values down to -{slack:g} are clamped), found {show(lo, image.dtype)}")
+    if hi > 1.0 + slack:
+        raise ValueError(f"image must be <= 1.0 (values up to 1 + {slack:g} are clamped), found {show(hi, image.dtype)}")
     if lo < 0.0 or hi > 1.0:
         image = image.clamp(0.0, 1.0)
     return image

@@ -333,6 +333,33 @@ def warp(
     return warp_with_valid(x, theta, groups, mode, padding_mode, need_valid=False)[0]
 
 
+_SIGNED_VIEW = {torch.uint16: torch.int16, torch.uint32: torch.int32, torch.uint64: torch.int64}
+
+
+def warp_nearest_exact(x: torch.Tensor, theta: torch.Tensor, groups: ExactGroups) -> torch.Tensor:
+    """Nearest resampling of an integer tensor of any width, value for value (zero outside).
+
+    Each output pixel's source pixel comes from warping a map of pixel numbers (1 .. h*w, 0 for
+    outside; float32 holds them exactly below 2**24 pixels, float64 above), so every sample takes
+    the same pixel as a float map would; the values are then gathered bit for bit (unsigned dtypes,
+    which ``gather`` does not take on the CPU, through their signed views). A cast to float would
+    round values above 2**24 (float32) or 2**53 (float64).
+
+    Args:
+        x: (B,C,h,w) tensor of an integer dtype.
+        theta, groups: as for :func:`warp_with_valid`.
+    """
+    b, c, h, w = x.shape
+    n = h * w
+    kind = torch.float32 if n < 2 ** 24 else torch.float64
+    numbers = torch.arange(1, n + 1, dtype=kind, device=x.device).view(1, 1, h, w).expand(b, 1, h, w).contiguous()
+    src = warp(numbers, theta, groups, mode="nearest", padding_mode="zeros").to(torch.int64).view(b, 1, n)
+    bits = x.view(_SIGNED_VIEW[x.dtype]) if x.dtype in _SIGNED_VIEW else x
+    picked = torch.gather(bits.reshape(b, c, n), 2, (src - 1).clamp_(min=0).expand(b, c, n))
+    picked = torch.where(src == 0, torch.zeros((), dtype=picked.dtype, device=picked.device), picked)
+    return picked.view(b, c, h, w).view(x.dtype)
+
+
 # --------------------------------------------------------------------------- colour
 #
 # Each colour op is torchvision's definition (``torchvision.transforms.functional.adjust_*`` on a
@@ -434,20 +461,23 @@ def hue_(image: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
 
 
 def _hue_tracked(image: torch.Tensor, six_shift: torch.Tensor) -> torch.Tensor:
-    """:func:`_hue_block`'s formula out of place, for an image that autograd watches."""
+    """:func:`_hue_block` out of place, for an image that autograd watches: the same operators on the
+    same operands in the same order (``addcmul``, ``add``/``sub`` with ``alpha``), so the same bits."""
     r, g, b = image.unbind(1)
     high, low = image.amax(1), image.amin(1)
     delta = high - low
     is_r = (r == high).to(image.dtype)
     is_g = ((g == high).to(image.dtype) - is_r).clamp(min=0.0)
-    is_b = 1.0 - is_r - is_g
-    hue = ((g - b) * is_r + (b - r + 2.0 * delta) * is_g + (r - g + 4.0 * delta) * is_b)
-    hue = hue / delta.clamp(min=torch.finfo(image.dtype).tiny) + six_shift
+    hue = (g - b).mul(is_r)
+    hue = hue.addcmul((b - r).add(delta, alpha=2.0), is_g)
+    is_b = (is_r + is_g).neg().add(1.0)
+    hue = hue.addcmul((r - g).add(delta, alpha=4.0), is_b)
+    hue = (hue / delta.clamp(min=torch.finfo(image.dtype).tiny)).add(six_shift)
     out = []
     for n in (0.0, 4.0, 2.0):
-        k = hue + n
-        k = ((k - 6.0 * torch.floor(k * (1.0 / 6.0)) - 3.0).abs() - 1.0).clamp(0.0, 1.0)
-        out.append(low + delta * k)
+        k = hue.add(n)
+        k = k.sub(torch.mul(k, 1.0 / 6.0).floor(), alpha=6.0).sub(3.0).abs().sub(1.0).clamp(0.0, 1.0)
+        out.append(torch.addcmul(low, delta, k))
     return torch.stack(out, 1)
 
 

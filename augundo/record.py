@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import InitVar, dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 
 from . import _functional as Fn
@@ -21,6 +22,9 @@ from ._checks import check_values
 from .transforms import TRANSFORMS, GeometricTransform, is_flag, is_integer
 
 KINDS = ("image", "depth", "label", "sparse")
+_EXACT_IN_FLOAT32 = (torch.bool, torch.uint8, torch.int8, torch.int16, torch.uint16)
+"""Integer dtypes whose every value float32 holds exactly: their labels are warped as float32 maps;
+wider ones by :func:`augundo._functional.warp_nearest_exact`."""
 COLLISIONS = ("neighbour", "drop")
 DEFAULT_OPTIONS: dict[str, Any] = {"image_padding": "border", "scale_depth": False, "sparse_collisions": "neighbour"}
 
@@ -42,7 +46,9 @@ class OpRecord:
         object.__setattr__(self, "name", str(name))
         object.__setattr__(self, "code", str(code))
         object.__setattr__(self, "_params", {k: v.detach().to("cpu").clone() for k, v in params.items()})
-        object.__setattr__(self, "_settings", dict(settings or {}))
+        # numpy scalars as Python numbers, so that to_dict() stays JSON (np.int64 is no JSON number)
+        object.__setattr__(self, "_settings", {k: v.item() if isinstance(v, np.generic) else v
+                                               for k, v in dict(settings or {}).items()})
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"OpRecord is immutable (tried to set {name!r})")
@@ -310,8 +316,9 @@ class Record:
         if self._groups.all_identity and not scale:
             return x if owned else x.clone()
         mode, padding = ("bilinear", self.options["image_padding"]) if kind == "image" else ("nearest", "zeros")
-        wide = x.dtype in (torch.int32, torch.int64) and x.device.type in ("cpu", "cuda")  # exact beyond 2**24
-        work = x if x.dtype in (torch.float32, torch.float64) else x.double() if wide else x.float()
+        if not x.is_floating_point() and x.dtype not in _EXACT_IN_FLOAT32:  # int32/64, uint32/64 labels
+            return Fn.warp_nearest_exact(x, self._theta_inv, self._groups)
+        work = x if x.dtype in (torch.float32, torch.float64) else x.float()
         out = Fn.warp(work, self._theta_inv, self._groups, mode=mode, padding_mode=padding).to(x.dtype)
         return out / Fn.per_sample(self.zoom, out) if scale else out
 
@@ -375,17 +382,25 @@ class Record:
         size = d.get("size")
         if not isinstance(size, list) or len(size) != 2 or not all(is_integer(v) and v >= 1 for v in size):
             raise ValueError(f"record dict has a bad size {size!r}: it must be [H, W], two positive integers")
+        bad = (KeyError, TypeError, AttributeError, RuntimeError, ValueError)
+        if not isinstance(d.get("ops"), list):
+            raise ValueError(f"record dict's ops must be a list, got {type(d.get('ops')).__name__}; "
+                             "it must come from Record.to_dict()")
+        ops = []
+        for i, o in enumerate(d["ops"]):
+            name = o.get("name") if isinstance(o, dict) else None
+            try:
+                ops.append(OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
+                                    dict(o.get("settings", {}))))
+            except bad as e:
+                raise ValueError(f"record op {i} ({name!r}) is malformed ({type(e).__name__}: {e}); "
+                                 "it must come from Record.to_dict()") from None
         try:
-            ops = tuple(
-                OpRecord(o["name"], o["code"], {k: _tensor_from_json(v) for k, v in o["params"].items()},
-                         dict(o.get("settings", {})))
-                for o in d["ops"]
-            )
             matrix = _tensor_from_json(d["matrix"])
             options = dict(d.get("options", {}))
-        except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as e:
+        except bad as e:
             raise ValueError(f"record dict is malformed ({type(e).__name__}: {e}); it must come from Record.to_dict()") from None
-        return Record(tuple(size), matrix, ops, options)  # checks the ops against the matrix
+        return Record(tuple(size), matrix, tuple(ops), options)  # checks the ops against the matrix
 
     def _check_ops(self) -> None:
         b = self.batch_size

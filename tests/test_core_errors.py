@@ -320,6 +320,27 @@ def test_malformed_record_dict_names_the_record() -> None:
     raises_naming("record", augundo.Record.from_dict, {"version": 1, "size": [4, 4], "matrix": 3, "ops": []})
 
 
+@pytest.mark.parametrize("damage", [lambda o: o["params"]["applied"].update(data=None), lambda o: o.pop("params"),
+                                    lambda o: o["params"]["applied"].update(shape=[3]),
+                                    lambda o: o["params"]["applied"].update(dtype="foo")])
+def test_a_malformed_op_in_a_record_dict_is_named(damage) -> None:
+    """Was "record dict is malformed (TypeError: ...)", naming no op."""
+    _, rec = augundo.Pipeline([augundo.HorizontalFlip(p=1.0), Rotate((10.0, 20.0), p=1.0)])(batch(), generator=0)
+    d = rec.to_dict()
+    damage(d["ops"][1])
+    raises_naming(re.compile(r"record op 1 \('Rotate'\) is malformed"), augundo.Record.from_dict, d)
+
+
+def test_a_record_built_with_numpy_settings_is_json() -> None:
+    import json
+
+    op = augundo.OpRecord("PatchRemoval", "RMI", {"applied": torch.tensor([True]), "density": torch.tensor(
+        [0.1], dtype=torch.float64), "seed": torch.tensor([3])}, {"size": np.int64(5)})
+    rec = augundo.Record((7, 5), torch.eye(3, dtype=torch.float64)[None], (op,))
+    back = augundo.Record.from_dict(json.loads(json.dumps(rec.to_dict())))  # was: int64 is not JSON serializable
+    assert back.ops[0].settings == {"size": 5} and type(back.ops[0].settings["size"]) is int
+
+
 def test_record_with_a_bad_matrix_names_it() -> None:
     raises_naming("matrix", augundo.Record, (4, 4), torch.eye(3))
 
@@ -367,6 +388,18 @@ def test_images_a_hair_outside_the_unit_range_are_clamped() -> None:
     assert float(out["image"].max()) <= 1.0 and float(out["image"].min()) >= 0.0
     assert torch.equal(x, before)  # clamped in a copy
     assert torch.equal(out["image"], x.clamp(0, 1).flip(-1))
+
+
+@pytest.mark.parametrize("dtype,step", [(torch.float16, 2.0 ** -10), (torch.bfloat16, 2.0 ** -7)])
+def test_half_images_a_step_outside_the_unit_range_are_clamped(dtype, step) -> None:
+    """-1e-6 is stored as -1.013e-6 in float16 (was refused), and the smallest overshoot of 1 is one step."""
+    x = torch.rand(B, 3, H, W, generator=torch.Generator().manual_seed(0)).to(dtype)
+    x[0, 0, 0, 0], x[1, 2, 3, 4] = 1.0 + step, -1e-6
+    out, _ = augundo.Pipeline([HorizontalFlip(p=1.0)])(batch(image=x), generator=0)
+    assert out["image"].dtype == dtype and torch.equal(out["image"], x.clamp(0, 1).flip(-1))
+    x[0, 0, 0, 0] = 1.0 + 2 * step
+    with pytest.raises(ValueError, match=f"values up to 1 \\+ {step:g} are clamped"):
+        augundo.Pipeline([HorizontalFlip(p=1.0)])(batch(image=x), generator=0)
 
 
 def test_numpy_scalars_are_numbers() -> None:

@@ -350,6 +350,24 @@ def test_wide_integer_labels_move_exactly() -> None:
     assert bool(torch.isin(moved[moved != 0], labels).all())
 
 
+@pytest.mark.parametrize("dtype,value", [(torch.uint32, 2**24 + 1), (torch.int32, -(2**31) + 1),
+                                         (torch.int64, 2**53 + 1), (torch.uint64, 2**63 + 3),
+                                         (torch.uint16, 65535), (torch.bool, True)])
+def test_integer_labels_keep_every_value_through_flips_and_rotations(dtype, value) -> None:
+    """uint32/uint64 were cast to float32 (2**24 + 1 came out as 2**24) and int64 to float64 (2**53 + 1
+    as 2**53), on flips too, which the docs call exact index ops."""
+    batch = make_batch()
+    ids = torch.full((3, 1, 48, 96), value, dtype=dtype)
+    pipe = augundo.Pipeline([HorizontalFlip(p=1.0)], extra={"ids": "label"})
+    out, _ = pipe({**batch, "ids": ids}, generator=0)
+    assert out["ids"].dtype == dtype and torch.equal(out["ids"], ids)
+    _, record = augundo.Pipeline([Rotate((10.0, 10.0), p=1.0)])(batch, generator=0)
+    moved = record.apply(ids, "label")
+    seen = record.apply(torch.ones(3, 1, 48, 96), "label") != 0  # the pixels that see the input, as a float map's
+    assert moved.dtype == dtype and torch.equal(moved != 0, seen)
+    assert torch.equal(moved, torch.where(seen, ids, torch.zeros_like(ids)))
+
+
 # --------------------------------------------------------------------------- records from elsewhere
 
 

@@ -189,18 +189,19 @@ def test_hue_only_touches_applied_samples() -> None:
                                   lambda: augundo.Pipeline([Gamma(p=1.0), GaussianNoise(p=1.0), PatchRemoval(p=1.0),
                                                             Gamma(p=1.0), Contrast(p=1.0)])])
 def test_colour_ops_on_an_image_that_requires_grad(make) -> None:
-    """An image that autograd watches gets the same numbers (the kernels' out= and in-place forms
+    """An image that autograd watches gets the same numbers, bit for bit (the kernels' out= and in-place forms
     are refused by autograd: Contrast, Saturation and Hue used to raise, depending on the draws, and
     an op after Gamma wrote into the output its pow saved), and the gradient is the right one
     (``gradcheck`` against finite differences, on a small image away from the clamps' kinks)."""
-    x = torch.rand(4, 3, 16, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
     small = 0.05 + 0.9 * torch.rand(2, 3, 4, 5, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
     pipe = make()
     pipe = pipe if isinstance(pipe, augundo.Pipeline) else augundo.Pipeline([pipe])
     for seed in range(3):
-        plain, _ = pipe({"image": x}, generator=seed)
-        out, _ = pipe({"image": x.clone().requires_grad_(True)}, generator=seed)
-        assert out["image"].requires_grad and torch.allclose(out["image"], plain["image"], atol=1e-12)
+        for dtype in (torch.float32, torch.float64):  # bit for bit (the hue's sums were in another order: 6e-8)
+            x = torch.rand(4, 3, 16, 24, dtype=dtype, generator=torch.Generator().manual_seed(2))
+            plain, _ = pipe({"image": x}, generator=seed)
+            out, _ = pipe({"image": x.clone().requires_grad_(True)}, generator=seed)
+            assert out["image"].requires_grad and torch.equal(out["image"].detach(), plain["image"])
         assert torch.autograd.gradcheck(lambda t: pipe({"image": t}, generator=seed)[0]["image"],
                                         (small.clone().requires_grad_(True),), eps=1e-7, atol=1e-5)
 

@@ -68,6 +68,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import augundo  # noqa: E402
 from integrations import memory  # noqa: E402
+from integrations.args import default_threads, size_arg  # noqa: E402
 
 
 def make_inputs(b: int, h: int, w: int, device: str) -> dict[str, torch.Tensor]:
@@ -343,9 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--batch", type=int, default=8, help="batch of the main table (the scan-line and tta tables have "
                    "their own fixed sizes: 8x128x416 and 2x192x640)")
-    p.add_argument("--size", type=lambda s: tuple(int(v) for v in s.lower().split("x")), default=(192, 640),
-                   help="HxW of the main table")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--size", type=size_arg, default=(192, 640), help="HxW of the main table")
+    p.add_argument("--threads", type=int, default=default_threads(),
+                   help="torch threads (default: OMP_NUM_THREADS, else 2)")
     p.add_argument("--allocator", choices=("both", "default", "keep"), default="both",
                    help="CPU rows: with the C library's default malloc (glibc hands large freed blocks back "
                         "to the kernel, so later calls pay page faults to map them again), with freed memory "

@@ -40,7 +40,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from integrations.args import size_arg  # noqa: E402
+from integrations.args import default_threads, size_arg  # noqa: E402
 from integrations.sc_depth.model.networks import DispResNet, PoseResNet  # noqa: E402
 
 DEPTH_CALLS, POSE_CALLS = 3, 4  # SC-Depth v1's step: depth of tgt + 2 refs; pose both ways for 2 refs
@@ -139,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=size_arg, default=(64, 224), help="H x W of the frames (default: 64x224)")
     ap.add_argument("--batch-size", type=int, default=4, help="frames per batch (default: 4)")
-    ap.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    ap.add_argument("--threads", type=int, default=default_threads(),
+                    help="torch threads (default: OMP_NUM_THREADS, else 2)")
     ap.add_argument("--repeats", type=int, default=7, help="timed repeats per layer (default: 7)")
     ap.add_argument("--ceiling-size", type=int, default=2048,
                     help="N of the N x N x N torch.mm that measures the ceiling (default: 2048)")

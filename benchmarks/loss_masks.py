@@ -27,6 +27,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations.args import yes_no_arg  # noqa: E402
+from integrations.sc_depth.cli import user_errors_as_one_line  # noqa: E402
 from integrations.sc_depth.model.geometry import sample_validity, warp_with_grid  # noqa: E402
 from integrations.sc_depth.model.losses import _erode3  # noqa: E402
 from integrations.sc_depth.model.networks import normalize_image  # noqa: E402
@@ -70,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="augundo's references augmented too (default: yes; with no, every reference depth is "
                         "valid and the joint mask equals the current one)")
     a = p.parse_args(argv)
+    return user_errors_as_one_line(lambda: measure(a))  # a wrong --data: one line
+
+
+def measure(a: argparse.Namespace) -> None:
+    """The table: each batch's loss-mask fractions under none and augundo, then mean and min."""
     seqs = a.train_sequences.split(",") if a.train_sequences else None
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {mode: Trainer(TrainOptions(data=a.data, out=str(Path(tmp) / mode), aug=mode, size=a.size,
@@ -103,7 +109,6 @@ def main(argv: list[str] | None = None) -> int:
         mean = [sum(c) / len(c) for c in zip(*rows)]
         print("mean   " + "  ".join(f"{v:17.3f}" for v in mean))
         print("min    " + "  ".join(f"{min(c):17.3f}" for c in zip(*rows)))
-    return 0
 
 
 if __name__ == "__main__":

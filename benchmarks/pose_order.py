@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from integrations.sc_depth.cli import user_errors_as_one_line  # noqa: E402
 from integrations.sc_depth.evaluate import find_checkpoint, load_networks  # noqa: E402
 from integrations.world.layout import FrameDataset, validation_frames  # noqa: E402
 
@@ -71,9 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", required=True, help="the run's data folder (with poses.txt and depth)")
     p.add_argument("--sequence", default="seq_00", help="a training sequence (default seq_00)")
     a = p.parse_args(argv)
-    for k, v in probe(a.run, a.data, a.sequence).items():
-        print(f"{k:<28} {v:+.3f}" if isinstance(v, float) else f"{k:<28} {v}")
-    return 0
+
+    def work() -> None:
+        for k, v in probe(a.run, a.data, a.sequence).items():
+            print(f"{k:<28} {v:+.3f}" if isinstance(v, float) else f"{k:<28} {v}")
+
+    return user_errors_as_one_line(work)  # a wrong --run or --data: one line
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations import memory  # noqa: E402
-from integrations.args import yes_no_arg  # noqa: E402
+from integrations.args import default_threads, yes_no_arg  # noqa: E402
 from integrations.sc_depth.modes import Snippet, make_views  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer  # noqa: E402
@@ -156,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=parse_size, default=(128, 416))
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=default_threads(),
+                   help="torch threads (default: OMP_NUM_THREADS, else 2)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--variants", action="store_true", help="measure the throughput options instead of the modes")
     p.add_argument("--compile", action="store_true", help="with --variants: also torch.compile (slow to compile)")

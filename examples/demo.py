@@ -31,10 +31,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from integrations import memory  # noqa: E402
+from integrations.sc_depth.cli import user_errors_as_one_line  # noqa: E402
 from integrations.sc_depth.evaluate import evaluate  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer, train  # noqa: E402
 from integrations.world import render_world  # noqa: E402
+from integrations.world.layout import read_sequence  # noqa: E402
 
 MODES = ("standard", "augundo")
 VO_LENGTHS = (10, 20, 30, 40, 50)
@@ -74,6 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default=str(ROOT / "data" / "demo-world"))
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    return user_errors_as_one_line(lambda: run(args))  # a world too small for a batch, a damaged file: one line
+
+
+def run(args: argparse.Namespace) -> None:
+    """Render (or reuse) the world, time a step, train both modes, evaluate, write the summary."""
     out, data = Path(args.out), Path(args.data)
     t0 = time.time()
 
@@ -84,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"[1/3] using the world already rendered in {data}")
     train_seq = (data / "train.txt").read_text().split()[0]
+    args.frames_used = min(args.max_frames, len(read_sequence(data / train_seq).frames))  # for the messages
 
     base = TrainOptions(data=str(data), preset="kitti-mono", batch_size=4, size=args.size, seed=args.seed,
                         train_sequences=[train_seq], max_frames=args.max_frames, min_valid=1000)
@@ -103,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     for mode in MODES:
         run = out / mode
         shutil.rmtree(run, ignore_errors=True)
-        print(f"[2/3] training --aug {mode} on {train_seq} ({args.max_frames} frames), {args.steps} steps")
+        print(f"[2/3] training --aug {mode} on {train_seq} ({args.frames_used} frames), {args.steps} steps")
         train(replace(base, out=str(run), aug=mode, steps=args.steps, checkpoint_every=max(args.steps // 2, 1),
                       val_every=max(args.steps // 3, 1)))
         print(f"[3/3] evaluating {mode} on the test sequence")
@@ -111,7 +119,6 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = write_summary(out, results, args, train_seq, time.time() - t0)
     print("\n" + summary)
-    return 0
 
 
 def _odometry_cell(result: dict, key: str) -> str:
@@ -124,7 +131,7 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
     steps_text = f"{args.steps:,} training steps are" if args.steps < 1000 else f"Even {args.steps:,} training steps are"
     lines = [
         "# Demo: SC-Depth on one short sequence, standard augmentation vs AugUndo", "",
-        f"Synthetic world, trained on `{train_seq}` (first {args.max_frames} frames), {args.steps} steps, batch 4, "
+        f"Synthetic world, trained on `{train_seq}` (first {args.frames_used} frames), {args.steps} steps, batch 4, "
         f"{args.size[0]}x{args.size[1]}, seed {args.seed}; evaluated on the held-out test sequence. "
         f"Whole demo: {seconds / 60:.1f} min."
         + (f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step "

@@ -17,6 +17,7 @@ Runs on the project's networks and one batch of the embedded synthetic world:
 """
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -61,7 +62,8 @@ def augundo_step(disp_net, pose_net, optimizer, batch, pipe, generator, augment_
     return {k: float(v) for k, v in {"loss": loss.detach(), **terms}.items()}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help; no options
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
         world = render_world(Path(tmp) / "world", sequences=1, frames=6, size=(64, 224), seed=0, progress=False)

@@ -47,10 +47,12 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from integrations.args import DefaultsHelpFormatter, flag_name, length_list_text, parse_size  # noqa: E402
+from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, length_list_text, parse_size  # noqa: E402
+from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
+from integrations.world.layout import check_world  # noqa: E402
 
 AUGS = {"all": "augundo", "none": "none"}  # run-folder tag -> train --aug
 METHODS = ("dense", "dense-continued", "irregular", "filter", "pattern")
@@ -346,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"error: unknown --augs/--methods entries {bad}", file=sys.stderr)
         return 2
+    try:  # every run would fail on a wrong --data, one by one
+        check_world(a.data, csv_arg(a.train_sequences))
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     if a.dense_root:
         missing = [f"{t}-s{s}" for t in a.augs for s in a.seeds if not dense_finished(Path(a.dense_root) / f"{t}-s{s}", a.dense_steps)]
         if missing:

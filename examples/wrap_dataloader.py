@@ -6,6 +6,9 @@ Any iterable of batches works: dicts, or tuples with ``keys=`` naming their entr
 """
 from __future__ import annotations
 
+import argparse
+import sys
+
 import torch
 from _common import motorcycle
 from torch.utils.data import DataLoader, Dataset
@@ -32,7 +35,8 @@ class Crops(Dataset):
         return s["image"][0][crop], s["sparse_depth"][0][crop], k, s["depth"][0][crop]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help; no options
     loader = DataLoader(Crops(), batch_size=4)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     pipe = augundo.preset("kitti-completion")
@@ -49,7 +53,8 @@ def main() -> None:
         print(f"batch {step}: zoom {record.zoom.numpy().round(2)}, valid {valid.float().mean():.1%}, "
               f"L1(undo(augmented depth), depth) on valid pixels {loss.item():.4f} m, "
               f"grad reaches the prediction: {pred_aug.grad is not None}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import argparse
 import numbers
+import os
 
 __all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "repeated", "int_list_arg", "length_list_arg", "length_list_text",
-           "yes_no_arg", "shown_default", "DefaultsHelpFormatter"]
+           "yes_no_arg", "shown_default", "DefaultsHelpFormatter", "default_threads"]
 
 
 def check_size(size: tuple[int, int]) -> None:
@@ -37,6 +38,13 @@ def size_arg(text: str) -> tuple[int, int]:
         return parse_size(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def default_threads(fallback: int = 2) -> int:
+    """The benchmarks' ``--threads`` default: ``OMP_NUM_THREADS`` when it is set to a positive integer
+    (as torch itself reads it), else ``fallback`` (this project's 2-core machines)."""
+    text = os.environ.get("OMP_NUM_THREADS", "").strip()
+    return int(text) if text.isdigit() and int(text) > 0 else fallback
 
 
 def flag_name(field: str) -> str:

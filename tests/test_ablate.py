@@ -112,6 +112,16 @@ def test_dry_run_lines_work_when_run_and_collect_merges_them(tiny_world, tmp_pat
     assert ablate.is_done(run)
 
 
+def test_a_wrong_data_folder_is_refused_before_any_run(tiny_world, tmp_path, capsys):
+    out = tmp_path / "abl"
+    with pytest.raises(SystemExit):
+        ablate.main(_argv(tmp_path / "nope", out))  # was: every run started and failed in turn, then a table
+    assert "--data" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(SystemExit):
+        ablate.main(_argv(tiny_world, out, "--train-sequences", "seq_09"))
+    assert "no scene folder seq_09" in capsys.readouterr().err and not out.exists()
+
+
 def test_a_run_killed_with_best_pt_but_no_last_pt_starts_afresh(tiny_world, tmp_path):
     out = tmp_path / "abl"
     run = out / "runs" / "all-s0"

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_plug_into_sc_depth_runs_and_masks_the_loss(capsys):
-    assert load_example("plug_into_sc_depth").main() == 0
+    assert load_example("plug_into_sc_depth").main([]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith(f"step {i + 1}:") for i, line in enumerate(lines))
     values = dict(zip(lines[0].split()[2::2], map(float, lines[0].split()[3::2])))
@@ -46,11 +46,19 @@ def test_demo_runs_end_to_end_and_chooses_its_steps(tiny_world, tmp_path, monkey
     assert demo._odometry_cell({"odometry": {"a": {"t_rel": 2.0}, "b": {"error": "x"}}}, "t_rel") == "2.00"
 
 
+def test_demo_with_too_few_frames_for_a_batch_is_one_line(tiny_world, tmp_path, capsys):
+    demo = load_example("demo")
+    assert demo.main(["--steps", "1", "--size", "64x96", "--max-frames", "4", "--out", str(tmp_path / "demo"),
+                      "--data", str(tiny_world)]) == 1  # was a traceback out of train()
+    captured = capsys.readouterr()
+    assert "(4 frames)" in captured.out and "error: --data" in captured.err and "--batch-size 4" in captured.err
+
+
 def test_demo_summary_survives_a_test_sequence_without_depth(tmp_path):
     import types
 
     demo = load_example("demo")
-    args = types.SimpleNamespace(max_frames=10, steps=2, size=(64, 96), seed=0, minutes=1.0, seconds_per_step=None)
+    args = types.SimpleNamespace(max_frames=10, frames_used=10, steps=2, size=(64, 96), seed=0, minutes=1.0, seconds_per_step=None)
     results = {"standard": {"depth": {}, "odometry": {"seq_02": {"error": "too short"}}},
                "augundo": {"depth": {"abs_rel": 0.3, "a1": 0.5}, "odometry": {"seq_02": {"t_rel": 9.0, "r_rel": 1.0}}}}
     text = demo.write_summary(tmp_path, results, args, "seq_00", 60.0)  # was a KeyError on 'abs_rel'
@@ -100,3 +108,14 @@ def test_the_picture_examples_take_help_and_out(example, picture, tmp_path, caps
     assert info.value.code == 0 and "--out" in capsys.readouterr().out
     module.main(["--out", str(tmp_path / "pics")])
     assert (tmp_path / "pics" / picture).stat().st_size > 10_000
+
+
+def test_the_wrap_example_runs_and_takes_help(capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples"))  # its _common
+    module = load_example("wrap_dataloader")
+    with pytest.raises(SystemExit) as info:
+        module.main(["--help"])  # printed and stopped (it used to run the whole example on any argument)
+    assert info.value.code == 0 and "usage:" in capsys.readouterr().out
+    assert module.main([]) == 0
+    out = capsys.readouterr().out
+    assert "batch 0:" in out and "grad reaches the prediction: True" in out

@@ -33,12 +33,12 @@ def test_every_method_starts_from_the_shared_dense_run_and_trains_as_long(tmp_pa
     assert dense.eval[dense.eval.index("--vo-lengths") + 1] == "10,20,40,60,80"
 
 
-def test_dense_root_runs_are_reused_not_trained(tmp_path):
+def test_dense_root_runs_are_reused_not_trained(tmp_path, tiny_world):
     study = load_example("prune_study")
     jobs = study.commands(_args(study, tmp_path, "--dense-root", str(tmp_path / "d")), "none", 1)
     assert jobs[0].train is None and str(tmp_path / "d" / "none-s1" / "last.pt") in jobs[0].eval
     assert all(j.train[j.train.index("--init") + 1] == str(tmp_path / "d" / "none-s1") for j in jobs[1:])
-    assert study.main(["--data", "W", "--out", str(tmp_path / "o"), "--dense-root", str(tmp_path / "d")]) == 1
+    assert study.main(["--data", str(tiny_world), "--out", str(tmp_path / "o"), "--dense-root", str(tmp_path / "d")]) == 1
 
 
 def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
@@ -64,7 +64,7 @@ def test_finished_runs_are_skipped_and_partial_ones_resumed(tmp_path):
     assert row["trapped"] is None  # a log without the diagnostics: unknown, not "not trapped"
 
 
-def test_an_out_with_other_settings_is_refused_naming_them(tmp_path, capsys):
+def test_an_out_with_other_settings_is_refused_naming_them(tmp_path, tiny_world, capsys):
     """Its finished runs would be skipped, and the table's header would state the new settings."""
     study = load_example("prune_study")
     out = tmp_path / "o"
@@ -74,8 +74,17 @@ def test_an_out_with_other_settings_is_refused_naming_them(tmp_path, capsys):
                                 out) is None  # another spelling of the same settings
     problem = study.check_settings(_args(study, tmp_path, "--sparsity", "0.3", "--dense-steps", "6"), out)
     assert "--dense-steps 300 there, 6 now" in problem and "--sparsity 0.556 there, 0.3 now" in problem
-    assert study.main(["--data", "W", "--out", str(out), "--sparsity", "0.3"]) == 1
+    assert study.main(["--data", str(tiny_world), "--out", str(out), "--sparsity", "0.3"]) == 1
     assert "holds a study with other settings" in capsys.readouterr().err
+
+
+def test_a_wrong_data_folder_is_one_line_before_any_run(tmp_path, tiny_world, capsys):
+    study = load_example("prune_study")
+    out = tmp_path / "o"
+    assert study.main(["--data", str(tmp_path / "nope"), "--out", str(out)]) == 1  # was: every run failed in turn
+    assert "no such folder" in capsys.readouterr().err and not out.exists()
+    assert study.main(["--data", str(tiny_world), "--out", str(out), "--train-sequences", "seq_09"]) == 1
+    assert "no scene folder seq_09" in capsys.readouterr().err and not out.exists()
 
 
 def test_time_limit_stops_running_and_waiting_jobs(tmp_path):

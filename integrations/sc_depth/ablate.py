@@ -41,6 +41,7 @@ import numpy as np
 
 from ..args import length_list_text
 from ..loop import clear_unresumable
+from ..world.layout import check_world
 from .cli import USER_ERRORS
 from .runfiles import last_step, read_json, write_json
 from .stats import trapped, trapped_count
@@ -527,7 +528,8 @@ def main(argv: list[str]) -> int:
             raise ValueError("--seeds and --jobs must be >= 1")
         sweep = parse_sweep(args.sweep)
         train = _check_train_opts(rest, args.data)
-    except ValueError as e:
+        check_world(args.data, train.train_sequences)  # each run would fail on a wrong --data, one by one
+    except (ValueError, FileNotFoundError) as e:
         parser.error(str(e))
     eval_opts = ["--vo-lengths", args.vo_lengths, "--align", args.align, "--device", train.device]  # eval where they train
     if args.eval_sequences:

@@ -49,6 +49,8 @@ def find_checkpoint(path: str | Path) -> Path:
     for name in ("best.pt", "last.pt"):
         if (p / name).is_file():
             return p / name
+    if p.suffix == ".pt" and not p.exists():  # a named checkpoint file (best.pt: a run shorter than --val-every has none)
+        raise FileNotFoundError(f"--checkpoint {p}: no such file")
     raise FileNotFoundError(f"--checkpoint {p}: no .pt file, and no best.pt or last.pt inside")
 
 

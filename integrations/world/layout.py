@@ -32,7 +32,7 @@ from torch.utils.data import Dataset
 
 from .. import args
 
-__all__ = ["IMAGE_SUFFIXES", "check_size", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
+__all__ = ["IMAGE_SUFFIXES", "check_size", "check_world", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
            "scale_intrinsics", "resize_image", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames",
            "stored_frame_size", "check_frame_size"]
 
@@ -77,6 +77,25 @@ def read_split(root: str | Path, split: str, required: bool = False) -> list[str
     if required and not names:
         raise ValueError(f"split file {path} lists no scene folders (expected one name a line)")
     return names
+
+
+def check_world(root: str | Path, sequences: list[str] | None = None) -> None:
+    """Before a study starts its runs (each of which would fail on its own): ``root`` is a folder with
+    a ``train.txt`` and a ``test.txt`` that lists scenes, and each listed scene (and each of
+    ``sequences``, the training ones named on the command line) is a folder there. The runs read the
+    scenes themselves; this only catches a wrong or unprepared ``--data`` at once.
+
+    Raises:
+        FileNotFoundError / ValueError: one line naming what is missing.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"--data {root}: no such folder")
+    names = [*read_split(root, "train"), *read_split(root, "test", required=True), *(sequences or [])]
+    missing = [n for n in dict.fromkeys(names) if not (root / n).is_dir()]
+    if missing:
+        raise FileNotFoundError(f"--data {root}: no scene folder {', '.join(missing)} (named in its split files "
+                                "or by --train-sequences)")
 
 
 @dataclass(frozen=True)

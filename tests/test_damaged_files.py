@@ -461,6 +461,10 @@ def test_export_names_what_is_wrong_in_one_line(run, tmp_path, capsys):
     assert "needs a filter-pruned run" in one_line_naming(capsys, "last.pt")
     assert cli(["export", "--checkpoint", str(run), "--out", str(tmp_path)]) == 1  # was IsADirectoryError
     assert "is a folder" in one_line_naming(capsys, str(tmp_path))
+    before = (run / "last.pt").read_bytes()
+    assert cli(["export", "--checkpoint", str(run), "--out", str(run / "." / "last.pt")]) == 1  # was: replaced it
+    assert "is the checkpoint it exports" in one_line_naming(capsys, "last.pt")
+    assert (run / "last.pt").read_bytes() == before
     swapped = _edited(run, tmp_path / "swapped", lambda c: c.update(depth_net=c["pose_net"]))
     assert cli(["export", "--checkpoint", str(swapped), "--out", str(tmp_path / "g.pt")]) == 1  # was load_state_dict's
     assert "'depth_net' weights do not fit" in one_line_naming(capsys, "last.pt")

@@ -166,6 +166,9 @@ def test_a_resume_with_other_steps_keeps_the_planned_phases(runs, tmp_path, monk
     assert [r["step"] for r in rows] == [str(i) for i in range(1, 7)]
     assert [i + 1 for i, r in enumerate(rows) if r["admm_gap"]] == [4]
     assert torch.load(run / "last.pt", weights_only=False)["pruning"]["phase"] == "finetune"
+    capsys.readouterr()
+    train(opts(world, run, resume=True, steps=3, **kw))  # past its hard pruning: done (was "would end ... before")
+    assert "already at step 6 of --steps 3: nothing to train" in capsys.readouterr().err
 
 
 def test_a_resume_may_end_the_run_before_admm_plus_finetune_steps(runs, tmp_path, monkeypatch, capsys):

@@ -38,12 +38,14 @@ def export(checkpoint: str | Path, out: str | Path, shrink_filters: bool = False
         FileNotFoundError: no such checkpoint.
         ValueError: naming the file, when it is damaged, not a run's checkpoint (an export file
             itself: export from the run), or, with ``shrink_filters``, not filter-pruned; or when
-            ``out`` is a folder.
+            ``out`` is a folder or the checkpoint itself.
     """
     path = _checkpoint_path(checkpoint)
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"--out {out} is a folder; name the file to write")
+    if out.resolve() == path.resolve():  # the export would replace the run's checkpoint, which --resume needs
+        raise ValueError(f"--out {out} is the checkpoint it exports ({path}); name another file")
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))
     if ckpt.get("format") == FORMAT:
         raise ValueError(f"{path}: already an export file; export from the run folder or its last.pt")

@@ -255,7 +255,8 @@ class Pruner:
         if schedule is not None:
             # The run's phases were fixed when it started; a resume continues the same pruning. A
             # changed --steps only moves the end of the run, which must not come before the hard pruning.
-            if self.active and self.steps < schedule["finetune_start"]:
+            # (a run already past its hard pruning has nothing left to protect: the loop says it is done)
+            if self.active and state["phase"] != "finetune" and self.steps < schedule["finetune_start"]:
                 raise ValueError(f"--steps {self.steps} would end this run before its hard pruning at step "
                                  f"{schedule['finetune_start']} (its phases were fixed when it started: ADMM from "
                                  f"step {schedule['admm_start'] + 1}, fine-tuning from step "

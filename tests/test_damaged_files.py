@@ -285,7 +285,8 @@ def test_metrics_json_says_how_it_was_measured(run, tmp_path, tiny_world):
     from integrations.world.layout import read_split
 
     assert json.loads((tmp_path / "e" / "metrics.json").read_text())["protocol"] == {
-        "align": "7dof", "garg_crop": False, "vo_lengths": [2, 4], "sequences": read_split(tiny_world, "test")}
+        "align": "7dof", "garg_crop": False, "vo_lengths": [2, 4], "sequences": read_split(tiny_world, "test"),
+        "size": [64, 96]}  # the run's training size, eval's default
 
 
 def test_a_config_that_is_a_folder_is_one_line(tmp_path, capsys):

@@ -8,7 +8,9 @@ Variants (augundo mode, same batch, same initial weights, interleaved in a rotat
 ``baseline`` (one depth call per frame, contiguous tensors), ``channels_last`` (networks and inputs),
 ``stacked`` (one depth call over the 3B frames, ``--stacked-depth``), ``channels_last+stacked``,
 ``Adam foreach (before)`` (the optimiser before the fused Adam became the default),
-``1 thread`` (``torch.set_num_threads(1)`` for the baseline step), and with ``--compile``,
+``1 thread`` (``torch.set_num_threads(1)`` for the baseline step; the switch to one thread and
+back is inside its timer, and the next candidate may pay for the pool's start-up: a small cost
+next to a second's step, spread over the candidates by the rotating order), and with ``--compile``,
 ``compiled`` (``torch.compile`` of both networks; compile time excluded). Validation: 32 frames
 through the depth net under ``torch.no_grad`` against ``torch.inference_mode``. These rows run
 with the C library's default malloc: ``baseline`` is the step as it was before ``train --malloc

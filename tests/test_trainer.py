@@ -681,3 +681,49 @@ def test_eval_refuses_a_sequence_named_twice(tmp_path):
     with pytest.raises(ValueError, match="--sequences names seq_01 more than once"):
         ev.eval_protocol(tmp_path, ["seq_01", "seq_02", "seq_01"], (10,), "scale", False)
     assert ev.eval_protocol(tmp_path, ["seq_02", "seq_01"], (10,), "scale", False)["sequences"] == ["seq_02", "seq_01"]
+
+
+def test_a_rank_whose_own_loss_is_finite_says_another_process_had_the_non_finite_one():
+    from integrations.sc_depth.distributed import SkipNonFinite
+
+    class OtherRankNaN:
+        def all_finite(self, loss):
+            return False  # as if another rank's loss were NaN
+
+    guard = SkipNonFinite(OtherRankNaN(), max_in_a_row=5)
+    guard.keep([torch.nn.BatchNorm2d(2)])
+    with pytest.warns(RuntimeWarning, match=r"step 3: non-finite loss on another process \(this one's: 1.5\)"):
+        assert not guard.finite(torch.tensor(1.5), 3)  # was "non-finite loss (1.5)"
+    with pytest.warns(RuntimeWarning, match=r"step 4: non-finite loss \(nan\), step skipped"):
+        guard.finite(torch.tensor(float("nan")), 4)
+
+
+def test_torchrun_errors_are_one_line_per_rank_naming_it(monkeypatch, capsys):
+    from integrations.sc_depth.cli import user_errors_as_one_line
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+
+    def user_error():
+        raise FileNotFoundError("--data /x: no such folder")
+
+    def lost_peer():
+        raise RuntimeError("[../third_party/gloo/gloo/transport/tcp/pair.cc:553] Connection closed by peer [::1]:5")
+
+    assert user_errors_as_one_line(user_error) == 1
+    assert capsys.readouterr().err == "error (rank 1 of 2): --data /x: no such folder\n"
+    assert user_errors_as_one_line(lost_peer) == 1  # was gloo's traceback, after the failed rank's one line
+    err = capsys.readouterr().err
+    assert err.startswith("error (rank 1 of 2): another process of this run failed") and err.count("\n") == 1
+    with pytest.raises(RuntimeError, match="a bug"):  # any other RuntimeError keeps its traceback
+        user_errors_as_one_line(lambda: (_ for _ in ()).throw(RuntimeError("a bug")))
+
+
+def test_cuda_under_torchrun_without_a_gpu_is_the_one_line_error(monkeypatch):
+    from integrations.sc_depth.distributed import DataParallel
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    monkeypatch.setenv("WORLD_SIZE", "2")  # was init_process_group("nccl"): "NCCL built in" traceback per rank
+    with pytest.raises(ValueError, match="--device cuda: no CUDA device is available"):
+        DataParallel("cuda")

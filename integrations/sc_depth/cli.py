@@ -22,11 +22,28 @@ USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, IsADirect
 
 
 def user_errors_as_one_line(work: Callable[[], object]) -> int:
-    """Run ``work()``: 0, or for a user error one ``error: ...`` line on stderr and status 1."""
+    """Run ``work()``: 0, or for a user error one ``error: ...`` line on stderr and status 1.
+
+    Under torchrun each process that fails says so on one line that names its rank (written at once,
+    so that two ranks' lines do not run into each other), and a process whose collective operation
+    lost a failed peer says that instead of gloo's or NCCL's traceback.
+    """
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    who = f"error (rank {os.environ.get('RANK', '0')} of {world})" if world > 1 else "error"
     try:
         work()
     except USER_ERRORS as e:
-        print(f"error: {one_line(e)}", file=sys.stderr)
+        sys.stderr.write(f"{who}: {one_line(e)}\n")
+        sys.stderr.flush()
+        return 1
+    except RuntimeError as e:
+        text = str(e)
+        if world <= 1 or not any(k in text for k in ("gloo", "NCCL", "Connection closed", "Connection reset")):
+            raise
+        first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+        sys.stderr.write(f"{who}: another process of this run failed (its error is above), so this one stopped "
+                         f"({first[:200]})\n")
+        sys.stderr.flush()
         return 1
     return 0
 

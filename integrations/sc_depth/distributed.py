@@ -13,6 +13,7 @@ stepped alone would wait forever in the gradient all-reduce).
 """
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from collections.abc import Iterable
@@ -30,6 +31,8 @@ class DataParallel:
     def __init__(self, device: str = "cpu") -> None:
         self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = 0
+        if device == "cuda" and not torch.cuda.is_available():  # before NCCL's own error, a traceback per rank
+            raise ValueError("--device cuda: no CUDA device is available")
         if self.world_size > 1:
             if not dist.is_initialized():
                 dist.init_process_group("nccl" if device == "cuda" else "gloo")
@@ -152,7 +155,10 @@ class SkipNonFinite:
         for b, saved in zip((b for net in self.nets for b in net.buffers()), self.buffers):
             b.copy_(saved)
         self.in_a_row += 1
-        warnings.warn(f"step {step}: non-finite loss ({loss.item()}), step skipped", RuntimeWarning)
+        mine = loss.item()
+        where = f"non-finite loss ({mine})" if not math.isfinite(mine) else \
+            f"non-finite loss on another process (this one's: {mine})"  # every rank skips the step together
+        warnings.warn(f"step {step}: {where}, step skipped", RuntimeWarning)
         if self.in_a_row >= self.max_in_a_row:
             raise FloatingPointError(f"{self.in_a_row} non-finite losses in a row (last at step "
                                      f"{step}); lower --lr or check the data")

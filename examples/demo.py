@@ -121,6 +121,17 @@ def run(args: argparse.Namespace) -> None:
     print("\n" + summary)
 
 
+def _steps_note(args) -> str:
+    """How the steps were chosen, for the summary ("" when --steps fixed them)."""
+    if args.seconds_per_step is None:
+        return ""
+    if args.steps == STEP_RANGE[0] and steps_for_budget(args.seconds_per_step, args.minutes) <= STEP_RANGE[0] and \
+            len(MODES) * args.steps * args.seconds_per_step * MARGIN > args.minutes * 60:
+        return (f" The fewest steps the demo runs: at {args.seconds_per_step:.2f} s a step measured here (a slow or "
+                f"busy machine) even they take more than {args.minutes:g} minutes of training.")
+    return f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step measured here)."
+
+
 def _odometry_cell(result: dict, key: str) -> str:
     """Mean of ``key`` over the sequences with odometry metrics; "n/a" where every entry is an error."""
     values = [o[key] for o in result["odometry"].values() if "error" not in o]
@@ -134,8 +145,7 @@ def write_summary(out: Path, results: dict, args, train_seq: str, seconds: float
         f"Synthetic world, trained on `{train_seq}` (first {args.frames_used} frames), {args.steps} steps, batch 4, "
         f"{args.size[0]}x{args.size[1]}, seed {args.seed}; evaluated on the held-out test sequence. "
         f"Whole demo: {seconds / 60:.1f} min."
-        + (f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step "
-           "measured here)." if args.seconds_per_step is not None else ""), "",
+        + _steps_note(args), "",
         "| mode | abs_rel | a1 | t_rel (%) | r_rel (deg/100m) |", "|---|---|---|---|---|",
     ]
     for mode, r in results.items():

@@ -39,7 +39,7 @@ def test_demo_runs_end_to_end_and_chooses_its_steps(tiny_world, tmp_path, monkey
                       "--data", str(tiny_world)]) == 0
     assert len(timed) == 1 and timed[0] > 0  # one calibration, really timed
     summary = (tmp_path / "demo" / "summary.md").read_text()
-    assert "2 steps" in summary and "Steps chosen to fit 1 minutes" in summary
+    assert "2 steps" in summary and "The fewest steps the demo runs: at 1000.00 s a step" in summary  # 1e3 s: over budget
     assert "| standard |" in summary and "| augundo |" in summary
     # a sequence without a segment of the VO lengths has an error entry, not metrics: "n/a", no KeyError
     assert demo._odometry_cell({"odometry": {"seq_09": {"error": "too short"}}}, "t_rel") == "n/a"
@@ -63,6 +63,10 @@ def test_demo_summary_survives_a_test_sequence_without_depth(tmp_path):
                "augundo": {"depth": {"abs_rel": 0.3, "a1": 0.5}, "odometry": {"seq_02": {"t_rel": 9.0, "r_rel": 1.0}}}}
     text = demo.write_summary(tmp_path, results, args, "seq_00", 60.0)  # was a KeyError on 'abs_rel'
     assert "| standard | n/a | n/a | n/a | n/a |" in text and "| augundo | 0.3000 | 0.5000 | 9.00 | 1.00 |" in text
+    slow = types.SimpleNamespace(**{**vars(args), "steps": demo.STEP_RANGE[0], "seconds_per_step": 11.7, "minutes": 11.0})
+    assert "The fewest steps the demo runs: at 11.70 s a step" in demo.write_summary(tmp_path, results, slow, "seq_00", 60.0)
+    fits = types.SimpleNamespace(**{**vars(args), "steps": 100, "seconds_per_step": 3.0, "minutes": 11.0})
+    assert "Steps chosen to fit 11 minutes" in demo.write_summary(tmp_path, results, fits, "seq_00", 60.0)
 
 
 @pytest.mark.slow

@@ -8,9 +8,6 @@ Variants (augundo mode, same batch, same initial weights, interleaved in a rotat
 ``baseline`` (one depth call per frame, contiguous tensors), ``channels_last`` (networks and inputs),
 ``stacked`` (one depth call over the 3B frames, ``--stacked-depth``), ``channels_last+stacked``,
 ``Adam foreach (before)`` (the optimiser before the fused Adam became the default),
-``oneDNN backward on small maps (before)`` (the residual blocks' 3x3 convolutions with oneDNN's
-backward everywhere, ``BlockConv3x3.small_map_pixels = 0``, as before the matrix-product backward
-on maps of at most 32 pixels),
 ``1 thread`` (``torch.set_num_threads(1)`` for the baseline step; the switch to one thread and
 back is inside its timer, and the next candidate may pay for the pool's start-up: a small cost
 next to a second's step, spread over the candidates by the rotating order), and with ``--compile``,
@@ -47,7 +44,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integrations import memory  # noqa: E402
 from integrations.args import default_threads, yes_no_arg  # noqa: E402
-from integrations.sc_depth.model.resnet import BlockConv3x3  # noqa: E402
 from integrations.sc_depth.modes import Snippet, make_views  # noqa: E402
 from integrations.sc_depth.options import TrainOptions, parse_size  # noqa: E402
 from integrations.sc_depth.trainer import Trainer  # noqa: E402
@@ -90,12 +86,6 @@ def variants(args, data, batch) -> None:
     before.optimizer = torch.optim.Adam([p for n in before.nets for p in n.parameters()], lr=before.opts.lr,
                                         betas=(0.9, 0.999), foreach=True)
     trainers["Adam foreach (before)"] = before
-    onednn = Trainer(TrainOptions(**base), train_set=data)  # the block convolutions' backward as it was: oneDNN's
-    for net in onednn.nets:
-        for m in net.modules():
-            if isinstance(m, BlockConv3x3):
-                m.small_map_pixels = 0
-    trainers["oneDNN backward on small maps (before)"] = onednn
     if args.compile:
         t = Trainer(TrainOptions(**base), train_set=data)
         t.depth_net, t.pose_net = torch.compile(t.depth_net), torch.compile(t.pose_net)

@@ -1,8 +1,6 @@
 """Tests of integrations.sc_depth.model.networks / resnet: torchvision key parity, pretrained loading, outputs."""
 from __future__ import annotations
 
-import copy
-
 import pytest
 import torch
 import torch.nn.functional as F
@@ -538,48 +536,3 @@ def test_eval_path_elu_is_elu_to_float_rounding():
     torch.testing.assert_close(_elu_(special.clone()), F.elu(special), equal_nan=True, rtol=0, atol=0)
     y = torch.randn(3, 4)
     assert _elu_(y) is y  # in place, as the block's nn.ELU(inplace=True)
-
-
-def test_small_map_backward_is_the_convolution_gradient():
-    from integrations.sc_depth.model.resnet import _SmallMapBackward
-
-    torch.manual_seed(21)
-    x = torch.randn(3, 6, 2, 5, dtype=torch.float64, requires_grad=True)
-    w = torch.randn(4, 6, 3, 3, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(_SmallMapBackward.apply, (x, w))
-    g = torch.randn(3, 4, 2, 5, dtype=torch.float64)
-    mine = torch.autograd.grad(_SmallMapBackward.apply(x, w), (x, w), g)
-    ref = torch.autograd.grad(F.conv2d(x, w, None, 1, 1), (x, w), g)
-    assert all((a - b).abs().max() < 1e-12 for a, b in zip(mine, ref))
-
-
-@pytest.mark.parametrize("channels_last", [False, True])
-def test_block_convolutions_on_small_maps_keep_forward_and_gradients(channels_last, monkeypatch):
-    """DispResNet at 64x224 in training: layer4's 2x7 maps take the matrix-product backward; the
-    forward is bit-identical and every gradient equals oneDNN's to float rounding."""
-    from integrations.sc_depth.model import resnet
-    from integrations.sc_depth.model.resnet import BlockConv3x3
-
-    used = []
-    real = resnet._SmallMapBackward.apply
-    monkeypatch.setattr(resnet._SmallMapBackward, "apply", lambda x, w: used.append(tuple(x.shape)) or real(x, w))
-    torch.manual_seed(22)
-    net = DispResNet(18).train()
-    ref = copy.deepcopy(net)
-    for m in ref.modules():
-        if isinstance(m, BlockConv3x3):
-            m.small_map_pixels = 0
-    fmt = torch.channels_last if channels_last else torch.contiguous_format
-    net, ref = net.to(memory_format=fmt), ref.to(memory_format=fmt)
-    x = torch.rand(2, 3, 64, 224).contiguous(memory_format=fmt)
-    out, out_ref = net(x), ref(x)
-    assert used == [(2, 512, 2, 7)] * 3  # layer4's stride-1 3x3s (its first has stride 2); none in ref
-    assert all(torch.equal(a, b) for a, b in zip(out, out_ref))
-    out[0].sum().backward()
-    out_ref[0].sum().backward()
-    checked = 0
-    for (name, p), q in zip(net.named_parameters(), ref.parameters()):
-        if p.grad is not None:  # float rounding, relative to each gradient's largest entry
-            assert (p.grad - q.grad).abs().max() <= 1e-5 * q.grad.abs().max(), name
-            checked += 1
-    assert checked > 80  # the coarse heads get none: the loss reads the finest disparity

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
-__all__ = ["MaxPool3x3", "BlockConv3x3", "BasicBlock", "Bottleneck", "ResNet", "ResNetEncoder", "resnet18", "resnet50", "load_pretrained"]
+__all__ = ["MaxPool3x3", "BasicBlock", "Bottleneck", "ResNet", "ResNetEncoder", "resnet18", "resnet50", "load_pretrained"]
 
 # num_layers -> (block type, blocks per stage); only the two depths SC-Depth trains with.
 _ARCHS: dict[int, tuple[str, tuple[int, int, int, int]]] = {
@@ -60,61 +60,8 @@ def _max3_stride2(x: Tensor, dim: int) -> Tensor:
     return out
 
 
-class _SmallMapBackward(torch.autograd.Function):
-    """A 3x3, stride-1, padding-1 convolution without bias: oneDNN's forward, and a backward of two
-    matrix products over the unfolded input (``F.unfold``, ``F.fold``), batch and pixels together.
-
-    On maps of a few pixels (``layer4`` of a 64x224 input: 2x7) oneDNN's CPU backward runs at a
-    third of its forward's rate (512 -> 512 channels, batch 4, 2 threads, Zen 3: 16.8 ms, 16 GMAC/s),
-    where the two products take 6.0 ms. The same sums of products in another order: gradients equal
-    to float rounding (relative ~5e-7 in float32; 1e-12 in float64 in tests/test_networks.py).
-    """
-
-    @staticmethod
-    def forward(ctx, x: Tensor, weight: Tensor) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(x, weight)
-        return torch.nn.functional.conv2d(x, weight, None, 1, 1)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:  # type: ignore[override]
-        x, weight = ctx.saved_tensors
-        b, c, h, w = x.shape
-        o, n = weight.shape[0], b * h * w
-        g = grad.transpose(0, 1).reshape(o, n)  # (O, B*h*w)
-        grad_x = grad_w = None
-        if ctx.needs_input_grad[1]:
-            cols = torch.nn.functional.unfold(x, 3, padding=1).transpose(0, 1).reshape(c * 9, n)
-            grad_w = (g @ cols.t()).view_as(weight)
-        if ctx.needs_input_grad[0]:
-            cols_grad = (weight.reshape(o, c * 9).t() @ g).view(c * 9, b, h * w).transpose(0, 1)
-            grad_x = torch.nn.functional.fold(cols_grad, (h, w), 3, padding=1)
-        return grad_x, grad_w
-
-
-class BlockConv3x3(nn.Conv2d):
-    """A residual block's 3x3 convolution (``nn.Conv2d``, padding 1, no bias: torchvision's keys).
-
-    In training on the CPU, at stride 1 on a map of at most :attr:`small_map_pixels` pixels, its
-    backward is :class:`_SmallMapBackward`'s (oneDNN's is slow there); everywhere else, and with
-    ``small_map_pixels = 0``, it is ``nn.Conv2d`` itself. The forward is the same call either way.
-    """
-
-    small_map_pixels = 32
-    """Largest h * w that takes the matrix-product backward (float32 on the CPU, autograd on, no
-    autocast). Measured per layer (batch 4, 2 threads, Zen 3, backward ms oneDNN / products): 2x7
-    maps 16.8 / 6.0 (512 channels) and 1.8 / 1.6 (256); a 4x13 map, 14.6 / 16.3, is left to oneDNN."""
-
-    def forward(self, x: Tensor) -> Tensor:
-        if (self.stride == (1, 1) and self.groups == 1 and self.bias is None and x.dim() == 4
-                and x.shape[-2] * x.shape[-1] <= self.small_map_pixels and torch.is_grad_enabled()
-                and (x.requires_grad or self.weight.requires_grad) and x.device.type == "cpu"
-                and x.dtype == self.weight.dtype == torch.float32 and not torch.is_autocast_enabled("cpu")):
-            return _SmallMapBackward.apply(x, self.weight)
-        return super().forward(x)
-
-
 def _conv3x3(in_ch: int, out_ch: int, stride: int = 1) -> nn.Conv2d:
-    return BlockConv3x3(in_ch, out_ch, kernel_size=3, stride=stride, padding=1, bias=False)
+    return nn.Conv2d(in_ch, out_ch, kernel_size=3, stride=stride, padding=1, bias=False)
 
 
 def _conv1x1(in_ch: int, out_ch: int, stride: int = 1) -> nn.Conv2d:

@@ -155,6 +155,16 @@ def test_depth_range_mask():
     assert m["abs_rel"] == 0.0  # only the 10 m pixel is inside (0.1, 80)
 
 
+def test_float32_ground_truth_at_a_bound_is_outside_it():
+    """float32(1e-3) = 1.00000005e-3 is the bound as stored, not inside it (the release compares in the
+    ground truth's float32; it was counted, abs_rel 333 here)."""
+    gt, pred = np.float32([[1e-3, 2.0, 3.0]]), np.float32([[1.0, 2.0, 3.0]])
+    assert depth_metrics(gt, pred, median_scaling=False)["abs_rel"] == 0.0
+    assert depth_metrics([gt], [pred], median_scaling=False)["abs_rel"] == 0.0
+    assert depth_metrics(np.float64([[1e-3, 2.0, 3.0]]), pred, median_scaling=False)["abs_rel"] == 0.0  # 1e-3: out
+    assert depth_metrics(gt.astype(np.float64), pred, median_scaling=False)["abs_rel"] > 300  # 1.00000005e-3: in
+
+
 def test_depth_garg_crop_mask():
     h = w = 100  # crop rows [40, 99), cols [3, 96)
     gt = np.full((h, w), 10.0)

@@ -132,15 +132,18 @@ def depth_metrics(
                          "of (H, W) / (N, H, W) arrays")
     gts, preds = (gt, pred) if listed[0] else ([gt], [pred])
     pairs = [_image_stack(g, p) for g, p in zip(gts, preds)]
+    # the range test in each ground truth's own precision, as the release's eval (float32 KITTI maps:
+    # a stored float32(1e-3) = 1.00000005e-3 is at the bound, not inside it)
+    bounds = [_in_dtype((min_depth, max_depth), g) for g in gts]
     if not 0 < min_depth < max_depth:
         raise ValueError(f"depth_metrics: need 0 < min_depth < max_depth, got {min_depth}, {max_depth}")
     crops: dict[tuple[int, int], np.ndarray] = {}
     total = sum(len(gs) for gs, _ in pairs)
 
     errors, ratios = [], []
-    images = ((g, p) for gs, ps in pairs for g, p in zip(gs, ps))
-    for i, (g, p) in enumerate(images):
-        valid = (g > min_depth) & (g < max_depth)
+    images = ((g, p, lo, hi) for (gs, ps), (lo, hi) in zip(pairs, bounds) for g, p in zip(gs, ps))
+    for i, (g, p, lo, hi) in enumerate(images):
+        valid = (g > lo) & (g < hi)
         if garg_crop:
             if g.shape not in crops:
                 crops[g.shape] = _garg_mask(*g.shape)
@@ -176,6 +179,15 @@ def _image_list(x: object) -> bool:
     (which ``np.asarray`` turns into one array, as before lists were accepted)."""
     return (isinstance(x, (list, tuple)) and len(x) > 0
             and all(isinstance(e, np.ndarray) and e.ndim >= 2 for e in x))
+
+
+def _in_dtype(values: tuple[float, float], gt: Any) -> tuple[float, float]:
+    """``values`` rounded to the precision ``gt`` is stored in (float32, float16), as float64; unchanged
+    for float64 and non-float ground truth."""
+    dtype = np.asarray(gt).dtype
+    if dtype.kind != "f" or dtype.itemsize >= 8:
+        return values
+    return tuple(float(dtype.type(v)) for v in values)  # type: ignore[return-value]
 
 
 def _image_stack(gt: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

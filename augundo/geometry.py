@@ -8,8 +8,9 @@ coordinates of ``grid_sample`` (``align_corners=False``, ``u = 2x/W - 1``) the s
 ``N A N^-1``, which does not depend on the resolution. OpenCV / KITTI intrinsics put pixel centres
 at integer coordinates, so ``K' = T(-1/2) A T(1/2) K`` (:func:`intrinsics_after`).
 
-Every builder takes per-sample (B,) tensors and returns a (B,3,3) float64 CPU tensor; compose
-maps with ``@`` (the right-hand one acts first).
+Every matrix builder takes per-sample (B,) tensors and returns a (B,3,3) float64 CPU tensor
+(:func:`intrinsics_after` returns K' in K's dtype); compose maps with ``@`` (the right-hand one
+acts first).
 
     >>> import torch
     >>> from augundo import geometry

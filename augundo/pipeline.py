@@ -81,7 +81,8 @@ class Pipeline:
         extra: other keys of the batch that go through the same geometry, with their kind:
             ``"image"``, ``"depth"``, ``"label"`` or ``"sparse"`` (see :meth:`Record.apply`),
             e.g. ``{"valid_map": "label", "ref_images": "image"}``. Tensors are (B,C,H,W) or
-            (B,T,C,H,W) at the image's size (for other sizes use :meth:`Record.apply`).
+            (B,T,C,H,W) at the image's size ((B,1,H,W) for ``"sparse"``; for other sizes use
+            :meth:`Record.apply`).
             Geometry only: colour and occlusion ops act on ``"image"`` alone. Keys not named
             pass through untouched.
         sparse_collisions: what happens to a sparse point whose pixel is taken by a nearer

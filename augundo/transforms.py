@@ -1,7 +1,8 @@
 """The transforms: each holds its range and per-sample probability ``p`` and can
 
 * ``sample(batch, generator)`` -> a dict of per-sample CPU tensors (shape (B,)), always with
-  an ``"applied"`` bool entry; samples that are not applied get the identity value;
+  an ``"applied"`` bool entry, and for the seeded ops (noise, patch and point removal) a
+  ``"seed"`` of shape (1,); samples that are not applied get the identity value;
 * turn those parameters into what the :class:`~augundo.Pipeline` fuses:
   a colour matrix and offset (:class:`ColourTransform`), a pixel op (:class:`ImageTransform`),
   a point-keep mask (:class:`PointTransform`) or a (B,3,3) geometric matrix
@@ -318,7 +319,8 @@ class GaussianNoise(ImageTransform):
 class PatchRemoval(ImageTransform):
     """Zero ``size x size`` patches centred on a ``density`` fraction of the pixels (RMI).
 
-    The supplement's 0.1%-0.5% of pixels with 5x5 patches removes about 2.5%-12.5% of the image.
+    The supplement's 0.1%-0.5% of pixels with 5x5 patches removes about 2.4%-11.6% of the image
+    (25 pixels a centre, less where patches overlap: 0.0244 and 0.1158 measured at 128x416).
     Centres are drawn uniformly (with replacement) from a recorded seed.
     """
 

@@ -93,7 +93,8 @@ def tta(
     Args:
         predict: the model, ``predict(batch_dict) -> (B',C,h,w)``; it receives the augmented
             batch dict (``"image"``, and ``"sparse_depth"``/``"intrinsics"`` where given, already
-            augmented) for ``B' = chunk * B`` samples. The output may be at any size
+            augmented) for ``B' = chunk * B`` samples (fewer in the last call when ``chunk``
+            does not divide ``n``). The output may be at any size
             :meth:`Record.undo` accepts.
         batch: as for :meth:`Pipeline.__call__`.
         pipe: the augmentation of the ``n - 1`` extra copies (e.g. a flip and a small zoom).

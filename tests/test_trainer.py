@@ -727,3 +727,48 @@ def test_cuda_under_torchrun_without_a_gpu_is_the_one_line_error(monkeypatch):
     monkeypatch.setenv("WORLD_SIZE", "2")  # was init_process_group("nccl"): "NCCL built in" traceback per rank
     with pytest.raises(ValueError, match="--device cuda: no CUDA device is available"):
         DataParallel("cuda")
+
+
+def test_resume_takes_the_same_folder_however_spelled_and_sets_in_any_order(world, tmp_path, monkeypatch):
+    """--data spelled another way and --disable in another order were refused as "options that differ"."""
+    run = tmp_path / "run"
+    base = dict(size=(64, 96), batch_size=1, val_every=0, min_valid=100, max_frames=8, progress=False,
+                checkpoint_every=1, aug="augundo", disable=["ROT", "TRN"])
+    train(TrainOptions(data=str(world), out=str(run), steps=1, **base))
+    monkeypatch.chdir(world.parent)
+    again = {**base, "disable": ["TRN", "ROT"]}
+    train(TrainOptions(data=f"./{world.name}/", out=str(run), steps=2, resume=True, **again))
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 2
+
+
+def test_option_checks_for_sequences_empty_config_and_percent_in_help(tmp_path, capsys):
+    from integrations.sc_depth.options import parse_train
+
+    for value, needle in ((",", "names no sequence"), ("seq_00,seq_00", "names seq_00 more than once")):
+        with pytest.raises(SystemExit):
+            parse_train(["--data", str(tmp_path), "--out", str(tmp_path / "r"), "--train-sequences", value])
+        assert needle in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # an empty "$CFG" was ignored: the default setup trained
+        parse_train(["--config", "", "--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    assert "--config: an empty file name" in capsys.readouterr().err
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"data": str(tmp_path / "data_50%"), "init": "/runs/dense_50%"}))
+    with pytest.raises(SystemExit) as info:  # was argparse's "unsupported format character" traceback
+        parse_train(["--config", str(cfg), "--help"])
+    out = capsys.readouterr().out
+    assert info.value.code == 0 and "dense_50%" in out and "(required)" not in out.split("--data")[1].split("--")[0]
+
+
+def test_a_run_started_from_imagenet_weights_resumes_after_the_file_moved(world, tmp_path):
+    from integrations.sc_depth.model.resnet import resnet18
+
+    weights = tmp_path / "a.pth"
+    torch.save(resnet18().state_dict(), weights)
+    run = tmp_path / "run"
+    base = dict(data=str(world), out=str(run), size=(64, 96), batch_size=1, val_every=0, min_valid=100,
+                max_frames=8, progress=False, checkpoint_every=1)
+    train(TrainOptions(**base, steps=1, pretrained=str(weights)))
+    moved = weights.rename(tmp_path / "b.pth")
+    train(TrainOptions(**base, steps=2, resume=True))  # was: "differ from the run's: pretrained"
+    train(TrainOptions(**base, steps=3, resume=True, pretrained=str(moved)))
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 3

@@ -17,7 +17,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import check_size, csv_arg, flag_name, shown_default, size_arg, yes_no_arg
+from ..args import check_size, csv_arg, flag_name, repeated, shown_default, size_arg, yes_no_arg
 from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
@@ -131,7 +131,11 @@ class TrainOptions:
         return json.dumps(asdict(self), indent=2, sort_keys=True)
 
     def save(self, path: Path) -> None:
-        path.write_text(self.to_json() + "\n")
+        """config.json, written atomically (a run killed while writing it leaves the previous one)."""
+        from .runfiles import atomic_write
+
+        text = (self.to_json() + "\n").encode()
+        atomic_write(Path(path), lambda f: f.write(text))
 
     @property
     def pose_weights(self) -> str | None:
@@ -243,7 +247,9 @@ def options_parser(cls: type, prog: str, description: str, defaults: dict | None
     for f in fields(cls):
         m = f.metadata
         default = defaults.get(f.name, f.default_factory() if f.default is MISSING else f.default)
-        shown = "required" if m.get("shown") == "required" else f"default: {_shown(default, m)}"
+        shown = "required" if m.get("shown") == "required" and f.name not in defaults else \
+            f"default: {_shown(default, m)}"
+        shown = shown.replace("%", "%%")  # argparse %-formats help: a --config value may hold a %
         kw: dict[str, Any] = dict(dest=f.name, default=default, help=f"{m['help']} ({shown})")
         flag = m["flag"] or flag_name(f.name)
         if m["action"] in ("store_true", "store_false") and f.name != "resume":
@@ -297,6 +303,9 @@ def parse_options(cls: type, argv: list[str], build: Callable[..., argparse.Argu
     pre.add_argument("--config", default=None)
     known, _ = pre.parse_known_args(argv)
     defaults = {}
+    if known.config is not None and not known.config.strip():  # an empty "$CFG": not "no config"
+        print(f"{build().prog}: error: --config: an empty file name", file=sys.stderr)
+        sys.exit(2)
     if known.config:
         try:
             defaults = read(known.config)
@@ -335,8 +344,14 @@ def check_options(opts: TrainOptions) -> list[str]:
     if not opts.out:
         problems.append("--out is required")
     for flag, path in (("--pretrained", opts.pretrained), ("--pose-pretrained", opts.pose_pretrained)):
-        if path is not None and not Path(path).is_file():
+        if path is not None and not opts.resume and not Path(path).is_file():  # a resume takes last.pt's weights
             problems.append(f"{flag} {path}: no such file")
+    if opts.train_sequences is not None:
+        if not opts.train_sequences:
+            problems.append("--train-sequences names no sequence")
+        twice = repeated(opts.train_sequences)
+        if twice:  # it would be trained on twice as often
+            problems.append(f"--train-sequences names {', '.join(twice)} more than once")
     if opts.pretrained is not None and opts.num_layers != 18 and opts.pose_pretrained is None:
         problems.append("--pretrained with --num-layers 50: the pose net is a ResNet18 (as released) and needs "
                         "ImageNet ResNet18 weights too; pass --pose-pretrained PATH")

@@ -118,6 +118,26 @@ def jsonish(v: Any) -> Any:
     return json.loads(json.dumps(v))
 
 
+PATH_OPTIONS = frozenset({"data", "init", "pretrained", "pose_pretrained"})
+"""Options that name a file or folder: the same one however it is spelled (compared resolved)."""
+IMAGENET_FILES = frozenset({"pretrained", "pose_pretrained"})
+"""The ImageNet weights a fresh run starts from: a resume takes every weight from last.pt, so these
+may be left out, or the file moved, on --resume."""
+SET_OPTIONS = frozenset({"disable", "prune_nets"})
+"""Options whose lists are sets: the same in any order."""
+
+
+def same_option(key: str, stored: Any, given: Any) -> bool:
+    """Whether a checkpoint's stored option and this run's are the same setting: folders and files
+    compared resolved (relative ones from the current folder), set-like lists in any order, the rest
+    as config.json stores them."""
+    if key in PATH_OPTIONS and stored is not None and given is not None:
+        return Path(str(stored)).resolve() == Path(str(given)).resolve()
+    if key in SET_OPTIONS and isinstance(stored, list) and isinstance(given, (list, tuple)):
+        return sorted(map(str, stored)) == sorted(map(str, given))
+    return jsonish(stored) == jsonish(given)
+
+
 def read_log(path: str | Path) -> list[dict[str, str]] | None:
     """The rows of a run's ``log.csv`` or ``val.csv`` as dicts of strings; None when the file is missing.
 
@@ -271,8 +291,9 @@ class Checkpoints:
         keys = (*self.nets, "optimizer", "step", "best_abs_rel", "options", "aug_rng", "torch_rng", *self.extras)
         ckpt = read_checkpoint(path, keys)
         options = checkpoint_options(ckpt, path)
-        changed = sorted(k for k, v in self.options.items()
-                         if k not in resumable and jsonish(options.get(k, defaults.get(k))) != jsonish(v))
+        changed = sorted(k for k, v in self.options.items()  # (ImageNet files: last.pt holds the weights)
+                         if k not in resumable and k not in IMAGENET_FILES
+                         and not same_option(k, options.get(k, defaults.get(k)), v))
         if changed:
             raise ValueError(f"--resume with options that differ from the run's ({path}): {', '.join(changed)}")
         try:

@@ -48,8 +48,11 @@ class Trainer(TrainLoop):
         self.device = device_for(opts.device, self.rank)
         torch.manual_seed(opts.seed)  # network initialisation (identical on every rank)
         self.memory_format = torch.channels_last if opts.channels_last else torch.contiguous_format
-        self.depth_net = DispResNet(opts.num_layers, opts.pretrained).to(self.device, memory_format=self.memory_format)
-        self.pose_net = PoseResNet(18, opts.pose_weights).to(self.device, memory_format=self.memory_format)  # ResNet18, as released
+        imagenet = not opts.resume  # a resume takes every weight from last.pt (the ImageNet file may have moved)
+        self.depth_net = DispResNet(opts.num_layers, opts.pretrained if imagenet else None).to(
+            self.device, memory_format=self.memory_format)
+        self.pose_net = PoseResNet(18, opts.pose_weights if imagenet else None).to(
+            self.device, memory_format=self.memory_format)  # ResNet18, as released
         self.nets = (self.depth_net, self.pose_net)
         if opts.init is not None and not opts.resume:  # one dense run serves every method (a resume has last.pt)
             load_init_weights(opts.init, {"depth_net": self.depth_net, "pose_net": self.pose_net}, opts.num_layers)

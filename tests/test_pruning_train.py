@@ -216,11 +216,16 @@ def test_init_from_a_shrunk_export_is_a_one_line_error(runs, tmp_path):
     (["--prune", "pattern+connectivity", "--connectivity", "1"], "--connectivity must be in [0, 1)"),
     (["--init", "/nonexistent/run"], "--init /nonexistent/run: no such checkpoint"),
     (["--admm-steps", "-1"], "--admm-steps must be >= 0"),
+    (["--prune", "irregular", "--sparsity", "nan"], "--sparsity must be a finite number, got nan"),
+    (["--prune", "pattern+connectivity", "--connectivity", "inf"], "--connectivity must be a finite number"),
 ])
 def test_bad_pruning_flags_exit_with_a_message(tiny_world, tmp_path, capsys, argv, needle):
     with pytest.raises(SystemExit) as e:
         parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "x")] + argv)
-    assert e.value.code == 2 and needle in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and needle in err
+    if "nan" in argv or "inf" in argv:  # named once (NaN was also "must be in [0, 1)")
+        assert err.strip().splitlines()[-1].count(argv[-2]) == 1
 
 
 def test_init_with_another_encoder_is_refused(runs, tiny_world, tmp_path):

@@ -234,7 +234,7 @@ def test_checkpoint_is_written_atomically(world, tmp_path, monkeypatch):
     assert not list(run.glob("*.tmp"))  # and no temp file is left behind
 
 
-@pytest.mark.parametrize("setting, syncs", [(None, 1), ("1", 1), ("0", 0)])
+@pytest.mark.parametrize("setting, syncs", [(None, 2), ("1", 2), ("0", 0)])  # the file, then its folder
 def test_atomic_write_fsyncs_unless_told_not_to(tmp_path, monkeypatch, setting, syncs):
     import integrations.sc_depth.runfiles as rf
 

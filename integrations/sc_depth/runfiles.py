@@ -33,22 +33,30 @@ __all__ = ["atomic_write", "read_checkpoint", "checkpoint_options", "checkpoint_
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
     """``write(binary file)`` into a temp file beside ``path``, fsync, rename over ``path``.
 
-    The rename makes the write atomic for a crash or a kill of the process; the fsync before it
-    makes it survive a power cut or an OS crash too. ``AUGUNDO_FSYNC=0`` in the environment skips
-    the fsync (about 0.5 s per checkpoint of the SC-Depth networks on a VM disk): the test suite
-    sets it, since it never cuts the power.
+    The rename makes the write atomic for a crash or a kill of the process; the fsync of the file
+    before it, and of the folder after it (where the system allows a folder to be opened: POSIX),
+    make it survive a power cut or an OS crash too. ``AUGUNDO_FSYNC=0`` in the environment skips
+    both (about 0.5 s per checkpoint of the SC-Depth networks on a VM disk): the test suite sets
+    it, since it never cuts the power.
     """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
+    sync = os.environ.get("AUGUNDO_FSYNC", "1") != "0"
     try:
         with open(tmp, "wb") as f:
             write(f)
             f.flush()
-            if os.environ.get("AUGUNDO_FSYNC", "1") != "0":
+            if sync:
                 os.fsync(f.fileno())
         os.replace(tmp, path)  # atomic: a crash never leaves a half-written file
     finally:
         tmp.unlink(missing_ok=True)
+    if sync and hasattr(os, "O_DIRECTORY"):  # the rename itself, on disk
+        folder = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
 
 
 def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) -> dict:

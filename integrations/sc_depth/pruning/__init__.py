@@ -9,6 +9,7 @@ docs/pruning.md describes the methods, the schedule and the choices made.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from torch import nn
@@ -29,11 +30,12 @@ def check_prune_options(opts) -> list[str]:
     bad = [n for n in opts.prune_nets if n not in NETS]
     if bad or not opts.prune_nets or len(set(opts.prune_nets)) != len(opts.prune_nets):
         problems.append(f"--prune-nets must list some of {','.join(NETS)} once each, got {','.join(opts.prune_nets) or 'nothing'}")
-    if not 0.0 <= opts.sparsity < 1.0:
+    finite = math.isfinite  # NaN and inf are the generic range check's ("must be a finite number"): said once
+    if finite(opts.sparsity) and not 0.0 <= opts.sparsity < 1.0:
         problems.append(f"--sparsity must be in [0, 1), got {opts.sparsity}")
     if not 1 <= opts.patterns <= 56:
         problems.append(f"--patterns must be in 1..56 (4-entry patterns with the centre: C(8,3) = 56), got {opts.patterns}")
-    if not 0.0 <= opts.connectivity < 1.0:
+    if finite(opts.connectivity) and not 0.0 <= opts.connectivity < 1.0:
         problems.append(f"--connectivity must be in [0, 1), got {opts.connectivity}")
     if opts.prune != "none" and not opts.resume and opts.steps < opts.admm_steps + opts.finetune_steps:
         # (on --resume the phases are the checkpoint's: the Pruner checks --steps against its hard pruning)

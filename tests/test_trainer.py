@@ -772,3 +772,19 @@ def test_a_run_started_from_imagenet_weights_resumes_after_the_file_moved(world,
     train(TrainOptions(**base, steps=2, resume=True))  # was: "differ from the run's: pretrained"
     train(TrainOptions(**base, steps=3, resume=True, pretrained=str(moved)))
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 3
+
+
+def test_a_run_resumes_and_its_config_works_from_another_folder(world, tmp_path, monkeypatch):
+    """config.json and last.pt kept --data as typed (relative to where the run started): from another
+    folder --config named a folder that was not there, and --resume refused the resolved --data."""
+    from integrations.sc_depth.options import parse_train
+
+    monkeypatch.chdir(world.parent)
+    run = tmp_path / "run"
+    base = ["--size", "64x96", "--batch-size", "1", "--val-every", "0", "--min-valid", "100", "--max-frames", "8",
+            "--no-progress", "--checkpoint-every", "1"]
+    train(parse_train(["--data", world.name, "--out", str(run), "--steps", "1", *base]))
+    assert json.loads((run / "config.json").read_text())["data"] == str(world.resolve())
+    monkeypatch.chdir(tmp_path)
+    train(parse_train(["--config", str(run / "config.json"), "--out", str(run), "--steps", "2", "--resume"]))
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 2

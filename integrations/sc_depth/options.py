@@ -127,8 +127,19 @@ class TrainOptions:
     init: str | None = option(None, "start from this run's weights (RUN/last.pt or a .pt file) instead of "
                               "from scratch; the optimiser starts afresh", metavar="RUN", shown="scratch")
 
+    def stored(self) -> dict[str, Any]:
+        """The options as config.json and the checkpoints keep them: the folders and files resolved to
+        absolute paths, so that ``--config RUN/config.json`` and ``--resume`` work from any folder."""
+        from .runfiles import PATH_OPTIONS
+
+        out = asdict(self)
+        for key in PATH_OPTIONS & out.keys():
+            if out[key] is not None:
+                out[key] = str(Path(out[key]).resolve())
+        return out
+
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2, sort_keys=True)
+        return json.dumps(self.stored(), indent=2, sort_keys=True)
 
     def save(self, path: Path) -> None:
         """config.json, written atomically (a run killed while writing it leaves the previous one)."""

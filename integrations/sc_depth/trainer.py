@@ -67,7 +67,7 @@ class Trainer(TrainLoop):
         self.data = RunData(opts, self.rank, self.world_size, train_set)  # triplets, sampler, val frames
         self.skips = SkipNonFinite(self.dp, opts.max_bad_steps)  # a non-finite loss skips the step on every rank
         self.checkpoints = Checkpoints(self.out, self.dp, {"depth_net": self.depth_net, "pose_net": self.pose_net},
-                                       self.optimizer, self.aug_generator, asdict(opts),
+                                       self.optimizer, self.aug_generator, opts.stored(),
                                        extras={"pruning": self.pruner} if self.pruner.active else None,
                                        optional={"skips": self.skips})  # non-finite losses in a row go on counting
 

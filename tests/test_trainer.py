@@ -788,3 +788,13 @@ def test_a_run_resumes_and_its_config_works_from_another_folder(world, tmp_path,
     monkeypatch.chdir(tmp_path)
     train(parse_train(["--config", str(run / "config.json"), "--out", str(run), "--steps", "2", "--resume"]))
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 2
+
+
+def test_a_config_with_a_huge_integer_is_named(tmp_path, capsys):
+    from integrations.sc_depth.options import parse_train
+
+    cfg = tmp_path / "big.json"
+    cfg.write_text('{"steps": ' + "9" * 5000 + "}")  # over Python's 4300-digit limit: its message named no file
+    with pytest.raises(SystemExit):
+        parse_train(["--config", str(cfg), "--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    assert f"{cfg}: not a JSON config file" in capsys.readouterr().err

@@ -177,7 +177,7 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
         data = json.loads(p.read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f"{p}: no such config file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (UnicodeDecodeError, ValueError) as e:  # JSONDecodeError, and Python's limit on an integer's digits
         raise ValueError(f"{p}: not a JSON config file ({e})") from None
     except OSError as e:  # a folder, no permission
         raise ValueError(f"{p}: cannot read the config file ({e.strerror or type(e).__name__})") from None

@@ -333,7 +333,7 @@ def warp(
     return warp_with_valid(x, theta, groups, mode, padding_mode, need_valid=False)[0]
 
 
-_SIGNED_VIEW = {torch.uint16: torch.int16, torch.uint32: torch.int32, torch.uint64: torch.int64}
+_SIGNED_VIEW = {torch.uint32: torch.int32, torch.uint64: torch.int64}  # (narrower labels go through float32)
 
 
 def warp_nearest_exact(x: torch.Tensor, theta: torch.Tensor, groups: ExactGroups) -> torch.Tensor:

@@ -100,10 +100,10 @@ def run(args: argparse.Namespace) -> None:
     if args.steps is None:
         args.seconds_per_step = time_a_step(replace(base, aug=MODES[0]))
         args.steps = steps_for_budget(args.seconds_per_step, args.minutes)
-        need = len(MODES) * args.steps * args.seconds_per_step * MARGIN / 60
-        if args.steps == STEP_RANGE[0] and need > args.minutes:  # even the fewest steps do not fit: a slow or busy machine
+        if over_budget(args):  # even the fewest steps do not fit: a slow or busy machine
             print(f"[2/3] {args.seconds_per_step:.2f} s a step here: even the fewest, {args.steps} steps per mode, "
-                  f"take about {need:.0f} minutes, more than --minutes {args.minutes:g} (a slow or busy machine)")
+                  f"take about {minutes_needed(args):.0f} minutes, more than --minutes {args.minutes:g} "
+                  "(a slow or busy machine)")
         else:
             print(f"[2/3] {args.seconds_per_step:.2f} s a step here: {args.steps} steps per mode fit --minutes "
                   f"{args.minutes:g}")
@@ -121,12 +121,21 @@ def run(args: argparse.Namespace) -> None:
     print("\n" + summary)
 
 
+def minutes_needed(args) -> float:
+    """Minutes of training the chosen steps take at the calibrated step time (both modes, with MARGIN)."""
+    return len(MODES) * args.steps * args.seconds_per_step * MARGIN / 60
+
+
+def over_budget(args) -> bool:
+    """The budget chose the fewest steps and even they take more than ``--minutes``."""
+    return args.steps == STEP_RANGE[0] and minutes_needed(args) > args.minutes
+
+
 def _steps_note(args) -> str:
     """How the steps were chosen, for the summary ("" when --steps fixed them)."""
     if args.seconds_per_step is None:
         return ""
-    if args.steps == STEP_RANGE[0] and steps_for_budget(args.seconds_per_step, args.minutes) <= STEP_RANGE[0] and \
-            len(MODES) * args.steps * args.seconds_per_step * MARGIN > args.minutes * 60:
+    if over_budget(args):
         return (f" The fewest steps the demo runs: at {args.seconds_per_step:.2f} s a step measured here (a slow or "
                 f"busy machine) even they take more than {args.minutes:g} minutes of training.")
     return f" Steps chosen to fit {args.minutes:g} minutes of training ({args.seconds_per_step:.2f} s a step measured here)."

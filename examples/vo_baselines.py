@@ -44,7 +44,7 @@ from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, int_lis
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
-from integrations.sc_depth.runfiles import read_json  # noqa: E402
+from integrations.sc_depth.runfiles import read_json, same_option  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import read_sequence, read_split  # noqa: E402
 
@@ -227,15 +227,9 @@ def config_diff(a: argparse.Namespace, config: Path, seed: int, key: str | None 
         elif family == "sc_depth":
             want.update(SCDEPTH_FIXED)
     diff = {k: c.get(k) for k, v in want.items() if c.get(k) != v}
-    if c.get("data") is not None and not same_folder(c["data"], a.data):  # the world it learned from
+    if c.get("data") is not None and not same_option("data", c["data"], str(a.data)):  # the world it learned from
         diff["data"] = c.get("data")
     return diff
-
-
-def same_folder(recorded, data: Path) -> bool:
-    """Whether a run's recorded ``data`` folder is ``data``, both resolved (this study's runs record
-    it absolute; a relative one, of a --scdepth-root run, is taken from the current folder)."""
-    return recorded is not None and Path(str(recorded)).resolve() == Path(data).resolve()
 
 
 def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
@@ -251,7 +245,7 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
                 errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
         elif job.eval_dir is not None and (job.eval_dir / "metrics.json").is_file():
             recorded = read_json(job.eval_dir / "metrics.json").get("data")
-            if recorded is not None and not same_folder(recorded, a.data):
+            if recorded is not None and not same_option("data", recorded, str(a.data)):
                 errors.append(f"{job.eval_dir} was evaluated on another --data ({recorded}); choose another --out")
     return errors
 

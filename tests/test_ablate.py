@@ -116,7 +116,7 @@ def test_a_wrong_data_folder_is_refused_before_any_run(tiny_world, tmp_path, cap
     out = tmp_path / "abl"
     with pytest.raises(SystemExit):
         ablate.main(_argv(tmp_path / "nope", out))  # was: every run started and failed in turn, then a table
-    assert "--data" in capsys.readouterr().err and not out.exists()
+    assert f"--data {tmp_path / 'nope'}: no such folder" in capsys.readouterr().err and not out.exists()
     with pytest.raises(SystemExit):
         ablate.main(_argv(tiny_world, out, "--train-sequences", "seq_09"))
     assert "no scene folder seq_09" in capsys.readouterr().err and not out.exists()

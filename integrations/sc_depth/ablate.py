@@ -541,7 +541,7 @@ def main(argv: list[str]) -> int:
             print(dry_run_line(j, args, rest, eval_opts))
         return 0
     try:
-        return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset))
+        return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset), train.size)
     except USER_ERRORS as e:  # a damaged file of an earlier run, named
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -589,13 +589,12 @@ def evaluated_differences(job: Job, want: dict) -> dict:
     return differ
 
 
-def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str]) -> int:
+def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str],
+             size: tuple[int, int]) -> int:
+    """Train and evaluate the jobs not done (``size``: the training size the pass-through options set)."""
     from tqdm import tqdm
 
-    from .options import train_options
-
     done = [j for j in jobs if is_done(j.folder)]
-    size = train_options(train_argv(jobs[0], args.data, args.preset, rest)).size if done else (0, 0)
     protocol = eval_protocol(args, size) if done else {}
     stale = [(j, d) for j in done if (d := planned_differences(j, args.data, args.preset, rest)
                                       | evaluated_differences(j, protocol))]

@@ -31,8 +31,7 @@ class DataParallel:
     def __init__(self, device: str = "cpu") -> None:
         self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = 0
-        if device == "cuda" and not torch.cuda.is_available():  # before NCCL's own error, a traceback per rank
-            raise ValueError("--device cuda: no CUDA device is available")
+        check_device(device)  # before NCCL's own error, a traceback per rank
         if self.world_size > 1:
             if not dist.is_initialized():
                 dist.init_process_group("nccl" if device == "cuda" else "gloo")
@@ -165,11 +164,16 @@ class SkipNonFinite:
         return False
 
 
+def check_device(name: str) -> None:
+    """ValueError for ``--device cuda`` on a machine without a CUDA device."""
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available")
+
+
 def device_for(name: str, rank: int) -> torch.device:
     """``cpu``, or this rank's CUDA device (``LOCAL_RANK``)."""
+    check_device(name)
     if name == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError("--device cuda: no CUDA device is available")
         local = int(os.environ.get("LOCAL_RANK", rank))
         torch.cuda.set_device(local)
         return torch.device("cuda", local)

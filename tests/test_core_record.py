@@ -54,16 +54,21 @@ def test_a_record_keeps_no_reference_to_the_params_it_was_built_from() -> None:
 # --------------------------------------------------------------------------- from_dict checks
 
 
+def _recorded(pipe_ops=GEOMETRY, **options) -> tuple[dict, augundo.Record]:
+    """A record's dict through JSON text, and the record."""
+    _, record = augundo.Pipeline(list(pipe_ops), **options)(make_batch(), generator=1)
+    return json.loads(json.dumps(record.to_dict())), record
+
+
 def _dict(pipe_ops=GEOMETRY) -> tuple[dict, augundo.Pipeline]:
-    pipe = augundo.Pipeline(list(pipe_ops))
-    _, record = pipe(make_batch(), generator=1)
-    return json.loads(json.dumps(record.to_dict())), pipe
+    return _recorded(pipe_ops)[0], augundo.Pipeline(list(pipe_ops))
 
 
 def test_from_dict_round_trips_and_checks_the_matrix() -> None:
-    d, pipe = _dict()
+    d, original = _recorded(scale_depth=True, sparse_collisions="drop")  # options other than the defaults
     record = augundo.Record.from_dict(d)
-    assert torch.equal(record.matrix, augundo.Record.from_dict(d).matrix)
+    assert record == original and record.options == original.options
+    assert torch.equal(record.matrix, original.matrix)
     d["ops"][2]["params"]["angle"]["data"][0] += 1.0  # an edited angle: the matrix no longer matches
     with pytest.raises(ValueError, match="Rotate|disagrees"):
         augundo.Record.from_dict(d)
@@ -345,9 +350,11 @@ def test_every_floor_and_ceil_rounding_is_accepted() -> None:
 
 def test_wide_integer_labels_move_exactly() -> None:
     _, record = augundo.Pipeline([HorizontalFlip(p=1.0), Rotate((10.0, 10.0), p=1.0)])(make_batch(), generator=0)
-    labels = (2**40 + torch.arange(48 * 96)).view(1, 1, 48, 96).repeat(3, 1, 1, 1)
-    moved = record.apply(labels, "label")
-    assert bool(torch.isin(moved[moved != 0], labels).all())
+    small = (1 + torch.arange(48 * 96, dtype=torch.int32)).view(1, 1, 48, 96).repeat(3, 1, 1, 1)
+    moved = record.apply(2**40 + small.long(), "label")  # 2**40 + i: all one value in float32
+    moved_small = record.apply(small, "label")  # exact in float32
+    assert torch.equal(moved, torch.where(moved_small != 0, 2**40 + moved_small.long(), 0))
+    assert len(moved[moved != 0].unique()) > 1000
 
 
 @pytest.mark.parametrize("dtype,value", [(torch.uint32, 2**24 + 1), (torch.int32, -(2**31) + 1),

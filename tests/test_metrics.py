@@ -108,6 +108,16 @@ def test_depth_hand_computed_2x2():
         assert m["scale"] == pytest.approx(1.0) and m["n_images"] == 1 and m["n_skipped"] == 0
 
 
+def test_depth_thresholds_and_squared_error_apart():
+    """Ratios 1.1, 1.4, 1.8, 2.5 fall one into each band of 1.25, 1.25^2, 1.25^3, so a mixed-up
+    threshold changes a1/a2/a3; errors of 1, 4, 8 and 15 m make sq_rel differ from abs_rel."""
+    m = depth_metrics(np.array([[10.0, 10.0, 10.0, 10.0]]), np.array([[11.0, 14.0, 18.0, 25.0]]), median_scaling=False)
+    assert (m["a1"], m["a2"], m["a3"]) == (0.25, 0.5, 0.75)
+    assert m["abs_rel"] == pytest.approx(0.7, rel=1e-12)
+    assert m["sq_rel"] == pytest.approx((1 + 16 + 64 + 225) / 10 / 4, rel=1e-12)  # 7.65
+    assert m["rmse"] == pytest.approx(math.sqrt((1 + 16 + 64 + 225) / 4), rel=1e-12)
+
+
 def test_depth_inverse_units_are_per_km():
     m = depth_metrics(np.array([[10.0]]), np.array([[20.0]]), median_scaling=False)
     assert m["imae"] == pytest.approx(50.0)  # |1/20 - 1/10| 1/m = 0.05 1/m = 50 1/km

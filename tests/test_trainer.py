@@ -404,9 +404,34 @@ def test_tta_flip_of_a_mirror_symmetric_model_is_the_model():
     assert torch.allclose(plain, merged, atol=1e-6)
 
 
+def test_flip_tta_merges_depth_of_the_unflipped_copies():
+    """A network that does not commute with the mirror (a column ramp in its disparity): flip TTA with
+    n = 2 is the mean of the plain depth and the mirrored copy's depth flipped back, merged as depth
+    (the mean of the disparities, inverted, is another number)."""
+    from integrations.sc_depth.tta import predict_depth
+
+    class Ramp(torch.nn.Module):
+        def forward(self, x):
+            ramp = torch.linspace(0.0, 1.0, x.shape[-1])
+            return [0.5 + x.mean(1, keepdim=True) + ramp]
+
+    images = torch.rand(2, 3, 32, 64, generator=torch.Generator().manual_seed(0))
+    net = Ramp()
+    plain = 1.0 / net(images)[0][:, 0]
+    mirrored = (1.0 / net(images.flip(-1))[0][:, 0]).flip(-1)
+    merged = predict_depth(net, images, n=2, aug="flip")
+    assert torch.allclose(merged, (plain + mirrored) / 2, rtol=1e-6, atol=0)
+    disparity_merge = 2.0 / (1.0 / plain + 1.0 / mirrored)
+    assert (merged - disparity_merge).abs().max() > 1e-2
+
+
 def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
-    """pose_net(I_t, I_t+1) maps points of t into t+1; frame t+1's camera-to-world is P_t @ inv(T)."""
-    forward = torch.tensor([0.0, 0.0, -1.0, 0, 0, 0])  # points move 1 m towards the camera: camera went +z
+    """pose_net(I_t, I_t+1) maps points of t into t+1; frame t+1's camera-to-world is P_t @ inv(T).
+
+    The fake pose net reads its arguments' order (frames get brighter with t: a - b < 0 for
+    (I_t, I_t+1)) and turns as it moves, so a swapped order or a chain in the other order
+    (inv(T) @ P_t) gives other poses."""
+    from integrations.sc_depth.model.geometry import pose_vec2mat
 
     class Depth(torch.nn.Module):
         def forward(self, x):
@@ -414,12 +439,20 @@ def test_eval_chains_poses_in_the_pose_nets_convention(monkeypatch):
 
     class Pose(torch.nn.Module):
         def forward(self, a, b):
-            return forward.repeat(a.shape[0], 1)
+            step = (a.mean((1, 2, 3)) - b.mean((1, 2, 3))) * 10  # -1 for (I_t, I_t+1), frame t at 0.1 t
+            zero = torch.zeros_like(step)
+            # points move 1 m towards the camera (it went +z) and turn about y by 0.5 t / 10 rad
+            return torch.stack([zero, zero, step, zero, -0.5 * step * a.mean((1, 2, 3)), zero], 1)
 
-    frames = [{"image": torch.rand(3, 64, 64)} for _ in range(5)]
+    frames = [{"image": torch.full((3, 64, 64), 0.1 * i)} for i in range(5)]
     _, poses = ev.predict_sequence(Depth(), Pose(), frames, torch.device("cpu"), batch=2)
-    assert np.allclose(poses[:, 2, 3], [0, 1, 2, 3, 4])
-
+    expected = [np.eye(4)]
+    for i in range(4):
+        t = np.eye(4)
+        t[:3, :] = pose_vec2mat(torch.tensor([[0.0, 0, -1, 0, 0.05 * i, 0]], dtype=torch.float64))[0].numpy()
+        expected.append(expected[-1] @ np.linalg.inv(t))
+    assert np.allclose(poses, np.stack(expected), atol=1e-5)
+    assert poses[-1, 2, 3] > 3  # the camera went forwards
 
 
 def test_eval_builds_the_pose_nets_rotations_in_float64():

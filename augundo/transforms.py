@@ -286,7 +286,11 @@ class Hue(ColourTransform):
 
 
 class Gamma(ImageTransform):
-    """``x ** gamma`` per sample (GAM). ``gamma`` > 0."""
+    """``x ** gamma`` per sample (GAM). ``gamma`` > 0.
+
+    When autograd records the image, a black pixel's gradient is 0: ``x ** g`` has no finite
+    derivative at 0 for g < 1, and an inf there would make the whole backward pass NaN.
+    """
 
     code, param, identity = "GAM", "gamma", 1.0
     domain, domain_excludes_low = (0.0, math.inf), True
@@ -296,6 +300,9 @@ class Gamma(ImageTransform):
 
     def apply(self, image, params, inplace=False):
         g = Fn.per_sample(params["gamma"], image)
+        if image.requires_grad:  # the same values; 0 ** g's derivative (inf for g < 1) becomes 0
+            lit = image > 0
+            return torch.where(lit, torch.where(lit, image, 1.0).pow(g), 0.0)
         return image.pow_(g) if inplace else image.pow(g)  # input is in [0, 1]: every op before clamps
 
 

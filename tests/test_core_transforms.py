@@ -206,6 +206,22 @@ def test_colour_ops_on_an_image_that_requires_grad(make) -> None:
                                         (small.clone().requires_grad_(True),), eps=1e-7, atol=1e-5)
 
 
+def test_gamma_on_black_pixels_keeps_the_gradient_finite() -> None:
+    """x ** 0.8 has an infinite derivative at 0: a black pixel made the backward pass inf, and NaN
+    through a later Contrast. Its gradient is 0 now; the values and the other pixels' gradients stay."""
+    x = torch.rand(2, 3, 6, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    x[:, :, :2] = 0.0
+    pipe = augundo.Pipeline([Gamma((0.8, 0.8), p=1.0), Contrast((1.5, 1.5), p=1.0)])
+    t = x.clone().requires_grad_(True)
+    out, _ = pipe({"image": t}, generator=0)
+    assert torch.equal(out["image"].detach(), pipe({"image": x}, generator=0)[0]["image"])
+    out["image"].square().sum().backward()
+    assert bool(torch.isfinite(t.grad).all()) and bool((t.grad[:, :, :2] == 0).all())
+    lit = x.clone()[:, :, 2:].requires_grad_(True)  # the lit pixels' gradient is x ** g's, unchanged
+    Gamma((0.8, 0.8), p=1.0).apply(lit, {"gamma": torch.tensor([0.8, 0.8], dtype=torch.float64)}).sum().backward()
+    assert torch.allclose(lit.grad, 0.8 * x[:, :, 2:] ** -0.2)
+
+
 # torchvision's definitions on float images, written out (torchvision itself does not install here)
 def tv_brightness(x, f):
     return (f * x).clamp(0, 1)

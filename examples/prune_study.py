@@ -32,8 +32,9 @@ are not trained here.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
-import json
+import io
 import math
 import os
 import statistics
@@ -49,8 +50,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, length_list_text, parse_size  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
+from integrations.sc_depth.options import check_options, read_config, train_options  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
-from integrations.sc_depth.runfiles import read_json, write_json  # noqa: E402
+from integrations.sc_depth.runfiles import read_json, same_option, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import check_world  # noqa: E402
 
@@ -103,6 +105,51 @@ def check_settings(a: argparse.Namespace, out: Path) -> str | None:
     out.mkdir(parents=True, exist_ok=True)
     write_json(path, mine)
     return None
+
+
+def train_problems(plan: dict) -> list[str]:
+    """What train would refuse in the runs' own commands (a --sparsity of 2, a bad size), found before
+    any run starts instead of after the dense ones (the first seed's commands: the others differ only
+    in --seed and --out)."""
+    problems: list[str] = []
+    for job in next(iter(plan.values())):
+        if job.train is None:
+            continue
+        err = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(err):
+                opts = train_options(job.train[4:])  # after "python -m integrations.sc_depth train"
+        except SystemExit:
+            why = (err.getvalue().strip().splitlines()[-1:] or [""])[0].split("error: ", 1)[-1]
+            problems += [why] if why not in problems else []
+            continue
+        opts.init = None  # the dense run it names is trained first (or, with --dense-root, checked apart)
+        problems += [p for p in check_options(opts) if p not in problems]
+    return problems
+
+
+DENSE_SETTINGS = ("data", "aug", "preset", "seed", "size", "batch_size", "train_sequences")
+"""What a --dense-root run must share with the study's own runs (its config.json against theirs)."""
+
+
+def dense_root_problems(plan: dict) -> list[str]:
+    """The --dense-root runs whose config.json differs from the study's runs in :data:`DENSE_SETTINGS`
+    (the table's header would state settings that their row was not trained with)."""
+    problems = []
+    for jobs in plan.values():
+        dense, later = jobs[0], next((j for j in jobs if j.train is not None), None)
+        config = dense.run / "config.json"
+        if later is None or not config.is_file():
+            continue
+        have, want = read_config(config), train_options(later.train[4:]).__dict__
+        def shown(k: str, v) -> str:
+            return "x".join(map(str, v)) if k == "size" else ",".join(v) if k == "train_sequences" else str(v)
+
+        differ = [f"{flag_name(k)} {shown(k, have[k])} (the study: {shown(k, want[k])})" for k in DENSE_SETTINGS
+                  if k in have and not same_option(k, have[k], want[k])]
+        if differ:
+            problems.append(f"{dense.run}: " + ", ".join(differ))
+    return problems
 
 
 def checkpoint_step(run: Path) -> int:
@@ -169,54 +216,63 @@ def run_jobs(jobs: list[Job], n_parallel: int, threads: int, logs: Path,
     logs.mkdir(parents=True, exist_ok=True)
     pending, running, done, failed = list(jobs), {}, set(), []
     deadline = time.monotonic() + time_limit if time_limit > 0 else math.inf
-    while pending or running:
-        if time.monotonic() > deadline:
-            for _, _, _, proc in running.values():
-                proc.terminate()
-            for _, _, log, proc in running.values():
-                try:
-                    proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-                log.close()
-            stopped = [*running, *(j.name for j in pending)]
-            print(f"[{time.strftime('%H:%M:%S')}] --time-limit {time_limit:g} s reached: stopped "
-                  f"{len(running)} running and {len(pending)} waiting jobs (rerun to continue)", flush=True)
-            return failed, stopped
-        for job in [j for j in pending if all(d in done for d in j.after)][:max(0, n_parallel - len(running))]:
-            pending.remove(job)
-            steps = job_steps(job)
-            if not steps:
-                done.add(job.name)
-                continue
-            log = (logs / (job.name.replace("/", "_") + ".log")).open("a")
-            print(f"[{time.strftime('%H:%M:%S')}] start {job.name}: {' / '.join(s[0] for s in steps)}", flush=True)
-            running[job.name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
-                                                                    stderr=subprocess.STDOUT))
-        time.sleep(0.5)
-        for name, (job, steps, log, proc) in list(running.items()):
-            if proc.poll() is None:
-                continue
-            if proc.returncode != 0:
-                print(f"[{time.strftime('%H:%M:%S')}] FAILED {name} ({steps[0][0]}, exit {proc.returncode}); "
-                      f"see {log.name}", flush=True)
-                failed.append(name)
-                log.close()
-                del running[name]
-                pending = [j for j in pending if name not in j.after] + []  # its dependants cannot run
-                failed += [j.name for j in jobs if name in j.after and j.name not in failed]
-                continue
-            steps.pop(0)
-            if steps:
-                running[name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
-                                                                    stderr=subprocess.STDOUT))
-            else:
-                print(f"[{time.strftime('%H:%M:%S')}] done {name}", flush=True)
-                log.close()
-                done.add(name)
-                del running[name]
+    try:
+        while pending or running:
+            if time.monotonic() > deadline:
+                stop(running)
+                stopped = [*running, *(j.name for j in pending)]
+                print(f"[{time.strftime('%H:%M:%S')}] --time-limit {time_limit:g} s reached: stopped "
+                      f"{len(running)} running and {len(pending)} waiting jobs (rerun to continue)", flush=True)
+                return failed, stopped
+            for job in [j for j in pending if all(d in done for d in j.after)][:max(0, n_parallel - len(running))]:
+                pending.remove(job)
+                steps = job_steps(job)
+                if not steps:
+                    done.add(job.name)
+                    continue
+                log = (logs / (job.name.replace("/", "_") + ".log")).open("a")
+                print(f"[{time.strftime('%H:%M:%S')}] start {job.name}: {' / '.join(s[0] for s in steps)}", flush=True)
+                running[job.name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
+                                                                        stderr=subprocess.STDOUT))
+            time.sleep(0.5)
+            for name, (job, steps, log, proc) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                if proc.returncode != 0:
+                    print(f"[{time.strftime('%H:%M:%S')}] FAILED {name} ({steps[0][0]}, exit {proc.returncode}); "
+                          f"see {log.name}", flush=True)
+                    failed.append(name)
+                    log.close()
+                    del running[name]
+                    pending = [j for j in pending if name not in j.after] + []  # its dependants cannot run
+                    failed += [j.name for j in jobs if name in j.after and j.name not in failed]
+                    continue
+                steps.pop(0)
+                if steps:
+                    running[name] = (job, steps, log, subprocess.Popen(steps[0][1], cwd=ROOT, env=env, stdout=log,
+                                                                        stderr=subprocess.STDOUT))
+                else:
+                    print(f"[{time.strftime('%H:%M:%S')}] done {name}", flush=True)
+                    log.close()
+                    done.add(name)
+                    del running[name]
+    except KeyboardInterrupt:  # Ctrl-C: the running subprocesses stop too (a rerun resumes them)
+        stop(running)
+        raise
     return failed, []
+
+
+def stop(running: dict) -> None:
+    """Stop the running jobs' subprocesses (terminate, then kill after 30 s) and close their logs."""
+    for _, _, _, proc in running.values():
+        proc.terminate()
+    for _, _, log, proc in running.values():
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
 
 
 def job_steps(job: Job) -> list[tuple[str, list[str]]]:
@@ -234,13 +290,13 @@ def read_row(job: Job, tag: str, seed: int, method: str) -> dict | None:
     """One results.csv row from a finished job's metrics.json (and its sparsity.json), or None."""
     if not job.metrics.is_file():
         return None
-    m = json.loads(job.metrics.read_text())
+    m = read_json(job.metrics)  # a damaged one: a ValueError naming it
     odo = [v for v in m.get("odometry", {}).values() if "error" not in v]
     row = {"aug": tag, "seed": seed, "method": method, **{k: m["depth"].get(k, math.nan) for k in COLUMNS[:3]}}
     for k in COLUMNS[3:]:  # the mean over the test sequences (the world has one)
         row[k] = statistics.fmean(v[k] for v in odo) if odo else math.nan
     sparsity = job.run / "sparsity.json"
-    row["sparsity"] = json.loads(sparsity.read_text())["total"]["sparsity"] if sparsity.is_file() else 0.0
+    row["sparsity"] = read_json(sparsity)["total"]["sparsity"] if sparsity.is_file() else 0.0
     row["trapped"] = trapped(job.run / "log.csv")  # ended in the degenerate early phase (docs/training.md)
     return row
 
@@ -342,11 +398,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
-    a.augs = [t for t in a.augs.split(",") if t.strip()]
-    a.methods = [m for m in a.methods.split(",") if m.strip()]
+    a.augs = csv_arg(a.augs)
+    a.methods = csv_arg(a.methods)
     bad = [t for t in a.augs if t not in AUGS] + [m for m in a.methods if m not in (*METHODS[1:], "pattern+connectivity")]
     if bad:
         print(f"error: unknown --augs/--methods entries {bad}", file=sys.stderr)
+        return 2
+    if not a.augs:
+        print(f"error: --augs names no setting (choose from {', '.join(AUGS)})", file=sys.stderr)
+        return 2
+    if a.jobs < 1 or a.threads < 1:
+        print(f"error: --jobs and --threads must be >= 1, got {a.jobs} and {a.threads}", file=sys.stderr)
         return 2
     try:  # every run would fail on a wrong --data, one by one
         check_world(a.data, csv_arg(a.train_sequences))
@@ -360,20 +422,36 @@ def main(argv: list[str] | None = None) -> int:
                   f"{', '.join(missing)}", file=sys.stderr)
             return 1
     out = Path(a.out)
+    plan = {(t, s): commands(a, t, s) for t in a.augs for s in a.seeds}
+    try:
+        problems = train_problems(plan) or (dense_root_problems(plan) if a.dense_root else [])
+    except USER_ERRORS as e:  # a --dense-root run's damaged config.json, named
+        problems = [str(e)]
+    if problems:
+        print("error: " + "; ".join(problems), file=sys.stderr)
+        return 2
     problem = check_settings(a, out)
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 1
-    plan = {(t, s): commands(a, t, s) for t in a.augs for s in a.seeds}
     every = [j for jobs in plan.values() for j in jobs]
     first = [j for j in every if not j.after]  # the dense runs, which every other job waits for
-    failed, stopped = run_jobs(first + [j for j in every if j.after], a.jobs, a.threads, out / "logs", a.time_limit)
+    try:
+        failed, stopped = run_jobs(first + [j for j in every if j.after], a.jobs, a.threads, out / "logs", a.time_limit)
+    except KeyboardInterrupt:
+        print("interrupted: the running jobs were stopped; rerun the same command to go on (a run resumes from "
+              "its last checkpoint)", file=sys.stderr)
+        return 130
     rows = []
-    for (tag, seed), jobs in plan.items():
-        for job in jobs:
-            row = read_row(job, tag, seed, job.name.split("/", 1)[1])
-            if row is not None:
-                rows.append(row)
+    try:
+        for (tag, seed), jobs in plan.items():
+            for job in jobs:
+                row = read_row(job, tag, seed, job.name.split("/", 1)[1])
+                if row is not None:
+                    rows.append(row)
+    except USER_ERRORS as e:  # a damaged metrics.json or sparsity.json, named
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     with (out / "results.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, ["aug", "seed", "method", *COLUMNS, "sparsity", "trapped"])
         w.writeheader()

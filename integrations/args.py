@@ -9,26 +9,34 @@ import argparse
 import numbers
 import os
 
-__all__ = ["check_size", "parse_size", "size_arg", "csv_arg", "repeated", "int_list_arg", "length_list_arg", "length_list_text",
-           "yes_no_arg", "shown_default", "DefaultsHelpFormatter", "default_threads"]
+__all__ = ["check_size", "parse_size", "size_arg", "network_size_arg", "NETWORK_MIN_SIDE", "csv_arg", "repeated",
+           "int_list_arg", "length_list_arg", "length_list_text", "yes_no_arg", "shown_default", "DefaultsHelpFormatter", "default_threads"]
 
 
-def check_size(size: tuple[int, int]) -> None:
-    """ValueError naming ``size`` unless it is two integers, positive multiples of 32 (the ResNet's stride)."""
+# SC-Depth's networks: the decoder reflection-pads the 1/32 features by 1, so they need 2 pixels
+NETWORK_MIN_SIDE = 64
+
+
+def check_size(size: tuple[int, int], minimum: int = 32) -> None:
+    """ValueError naming ``size`` unless it is two integers, positive multiples of 32 (the ResNet's
+    stride), each at least ``minimum`` (:data:`NETWORK_MIN_SIDE` for sizes the depth network sees)."""
     h, w = size
     if not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (h, w)):
         raise ValueError(f"size must be two integers (H, W), got {h!r}x{w!r}")
     if h <= 0 or w <= 0 or h % 32 or w % 32:
         raise ValueError(f"size must be positive multiples of 32 (the depth network downsamples 32x), got {h}x{w}")
+    if h < minimum or w < minimum:
+        raise ValueError(f"size must be at least {minimum} on each side (the depth network's decoder pads its "
+                         f"1/32 features by reflection), got {h}x{w}")
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``"128x416"`` -> (128, 416); ValueError if malformed or not multiples of 32."""
+def parse_size(text: str, minimum: int = 32) -> tuple[int, int]:
+    """``"128x416"`` -> (128, 416); ValueError if malformed, not multiples of 32 or under ``minimum``."""
     try:
         h, w = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
         raise ValueError(f"size must look like HxW (e.g. 128x416), got {text!r}") from None
-    check_size((h, w))
+    check_size((h, w), minimum)
     return h, w
 
 
@@ -36,6 +44,14 @@ def size_arg(text: str) -> tuple[int, int]:
     """argparse ``type=`` for ``--size HxW``."""
     try:
         return parse_size(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def network_size_arg(text: str) -> tuple[int, int]:
+    """argparse ``type=`` for a ``--size HxW`` that SC-Depth's networks see (at least 64 on each side)."""
+    try:
+        return parse_size(text, NETWORK_MIN_SIDE)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 

@@ -374,3 +374,117 @@ def test_collect_names_a_run_file_of_the_wrong_structure(done, tmp_path):
     (out / "runs" / "all-s0" / "eval" / "metrics.json").write_text('{"depth": [1, 2]}')
     with pytest.raises(ValueError, match=r"all-s0: a run file there .* does not hold what it should"):
         ablate.collect(out)  # was an AttributeError from deep inside
+
+
+def test_finished_runs_trained_on_other_data_are_not_reused(done, tiny_world, tmp_path, capsys):
+    """--data was left out of the comparison: another world's command reused every run as it was."""
+    import shutil
+
+    other = Path(shutil.copytree(tiny_world, tmp_path / "other_world"))
+    out = _copy_of(done, tmp_path)
+    assert ablate.main(_argv(other, out)) == 2
+    err = capsys.readouterr().err
+    assert f"now {str(other)!r}" in err and "choose another --out" in err, err
+    assert ablate.main(_argv(tiny_world, out)) == 0  # the same folder however spelled: reused
+    capsys.readouterr()
+
+
+def test_a_run_not_yet_evaluated_that_trained_past_steps_is_refused(done, tiny_world, tmp_path, capsys):
+    """It was evaluated as it was (a resume trains no step) and tabled under --steps 1."""
+    out = _copy_of(done, tmp_path)
+    run = out / "runs" / "all-s0"
+    (run / "eval" / "metrics.json").unlink()
+    (run / "log.csv").write_text((run / "log.csv").read_text() + "\r\n".join(["2,0.5", "3,0.5", ""]).replace("\n", "\r\n"))
+    assert ablate.main(_argv(tiny_world, out)) == 2
+    err = capsys.readouterr().err
+    assert "all-s0: steps 3 (now 1)" in err, err
+
+
+def test_threads_and_eval_sequences_are_checked_before_any_run(tiny_world, tmp_path, capsys):
+    for extra, needle in ((("--threads", "-3"), "--threads must be >= 1"), (("--threads", "0"), "--threads must be >= 1"),
+                          (("--eval-sequences", "seq_99"), "no scene folder seq_99")):
+        with pytest.raises(SystemExit):
+            ablate.main(_argv(tiny_world, tmp_path / "abl", *extra))
+        assert needle in capsys.readouterr().err
+    assert not (tmp_path / "abl").exists()
+
+
+def test_a_size_the_networks_cannot_take_is_refused_at_once(tiny_world, tmp_path, capsys):
+    argv = _argv(tiny_world, tmp_path / "abl")
+    argv[argv.index("--size") + 1] = "32x96"  # a multiple of 32, under the decoder's 64
+    with pytest.raises(SystemExit):
+        ablate.main(argv)
+    assert "size must be at least 64 on each side" in capsys.readouterr().err
+
+
+def test_collect_names_the_folder_of_a_metric_that_is_not_a_number(done, tmp_path):
+    out = _copy_of(done, tmp_path)
+    metrics = out / "runs" / "all-s0" / "eval" / "metrics.json"
+    m = json.loads(metrics.read_text())
+    m["depth"]["abs_rel"] = "x"
+    metrics.write_text(json.dumps(m))
+    with pytest.raises(ValueError, match=r"all-s0: a run file there .*'x', not a number"):
+        ablate.collect(out)  # was "could not convert string to float: 'x'", naming no file
+
+
+def test_ctrl_c_stops_the_runs_at_once_and_a_rerun_goes_on(tiny_world, tmp_path, monkeypatch, capsys):
+    """With --jobs 1 the runs trained in a pool thread and the pool's exit waited for every queued run,
+    so a Ctrl-C stopped nothing; now the first interrupted run ends the command, and no run is
+    recorded as failed."""
+    from integrations.sc_depth import trainer
+
+    calls = []
+
+    def interrupted(opts):
+        calls.append(opts.out)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train", interrupted)
+    out = tmp_path / "abl"
+    assert ablate.main(_argv(tiny_world, out)) == 130
+    assert len(calls) == 1 and "interrupted: 0 of 6 runs done" in capsys.readouterr().err
+    assert not list(out.glob("runs/*/result.json"))
+
+
+def test_ctrl_c_with_parallel_jobs_stops_their_processes(tmp_path):
+    """--jobs 2: the running trainings are stopped and no queued one starts (they all ran before)."""
+    import threading
+    import time
+
+    started = []
+    ablate._INTERRUPTED.clear()
+
+    class Child:
+        def __init__(self):
+            self.stopped = threading.Event()
+
+        def terminate(self):
+            self.stopped.set()
+
+        def wait(self):
+            self.stopped.wait(10)
+            return -15 if self.stopped.is_set() else 0
+
+    def popen(*a, **k):
+        child = Child()
+        started.append(child)
+        return child
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    real = ablate.subprocess.Popen
+    ablate.subprocess.Popen = popen
+    try:
+        t = threading.Thread(target=lambda: pytest.raises(RuntimeError, ablate._subprocess, folder, [], [], 1))
+        t.start()
+        while not started:
+            time.sleep(0.01)
+        ablate.stop_children()
+        t.join(5)
+        assert not t.is_alive() and started[0].stopped.is_set()
+        with pytest.raises(RuntimeError, match="interrupted"):  # nothing starts after a Ctrl-C
+            ablate._subprocess(folder, [], [], 1)
+        assert len(started) == 1
+    finally:
+        ablate.subprocess.Popen = real
+        ablate._INTERRUPTED.clear()

@@ -425,3 +425,23 @@ def test_load_frames_names_a_frame_of_another_size(tiny_world, tmp_path):
     cv2.imwrite(str(frame), cv2.resize(cv2.imread(str(frame)), (112, 32)))
     with pytest.raises(ValueError, match=r"000002.jpg is 32x112, but the sequence's first frame 000000.jpg is 64x224"):
         load_frames(read_sequence(seq_dir), SIZE)
+
+
+def test_every_lstm_starts_with_a_forget_gate_bias_of_one():
+    """PyTorch orders an LSTM's gate biases input, forget, cell, output: [n:2n] is the forget gate."""
+    net = DeepVO((32, 96), width=0.125)
+    n = net.hidden
+    biases = [p for name, p in net.lstm.named_parameters() if name.startswith("bias")]
+    assert biases
+    for p in biases:
+        assert torch.equal(p[n:2 * n], torch.ones(n)) and not p[:n].any() and not p[2 * n:].any()
+
+
+def test_training_windows_cover_every_transition_once(tiny_world):
+    """Windows of L frames overlap by one frame, so their labels are the clip's labels, in order
+    (a stride of L dropped one transition per window)."""
+    clips = training_clips(tiny_world, (32, 96), None, None)
+    for length in (3, 5):
+        windows = clips.windows(length)
+        assert torch.equal(torch.cat([y[0] for _, y in windows]), torch.cat(clips.labels))
+        assert all(f.shape[1] == y.shape[1] + 1 for f, y in windows)

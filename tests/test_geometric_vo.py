@@ -153,3 +153,21 @@ def test_frames_narrowed_in_width_only_are_area_averaged(tiny_world):
     h = load_image(seq.frames[0]).shape[0]
     first = next(_frames(seq, (h, 96)))  # not an exact half, where bilinear and area agree
     assert np.array_equal(first, cv2.resize(load_image(seq.frames[0]), (96, h), interpolation=cv2.INTER_AREA))
+
+
+def test_a_still_pair_does_not_become_the_motion_kept_for_a_later_degenerate_pair(two_views):
+    """[a, b, b, blank]: the blank pair keeps the last *estimated* motion (a -> b), not the still
+    pair's identity (the fixture of the test above ends with the still pair, which hid that)."""
+    a, b, K, _ = two_views
+    _, results = run_sequence([a, b, b, np.full_like(a, 128)], K)
+    assert [r.status for r in results] == ["ok", "no_motion", "few_features"]
+    assert np.allclose(results[2].rel, results[0].rel)
+
+
+def test_the_forward_backward_check_drops_tracks(two_views):
+    from integrations.geometric_vo.vo import detect, to_gray, track
+
+    a, b, _, _ = two_views
+    g0, g1 = to_gray(a), to_gray(b)
+    p0 = detect(g0, VOSettings())
+    assert len(track(g0, g1, p0, VOSettings(fb_threshold=1e-3))[0]) < len(track(g0, g1, p0, VOSettings())[0])

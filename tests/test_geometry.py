@@ -267,3 +267,19 @@ def test_inverse_warp_names_the_bad_input(bad):
     with pytest.raises(ValueError, match="padding_mode"):
         inverse_warp(torch.rand(1, 3, H, W), torch.ones(1, 1, H, W), torch.ones(1, 1, H, W), torch.zeros(1, 6),
                      intrinsics(), "reflection")
+
+
+def test_src_valid_near_the_border_follows_the_half_pixel_convention():
+    """The band of the test above sits at the centre, where align_corners makes no difference; near
+    the border a sample_validity with align_corners hard-coded to False marks other pixels."""
+    d, z0 = 5, 4.0
+    img = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    depth = torch.full((1, 1, H, W), z0, dtype=torch.float64)
+    pose = torch.tensor([[d * z0 / FX, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    src_valid = torch.ones(1, 1, H, W, dtype=torch.bool)
+    src_valid[..., 80:90] = False
+    _, valid, _, _ = inverse_warp(img, depth, depth, pose, intrinsics(1, torch.float64), align_corners=True,
+                                  src_valid=src_valid)
+    u = torch.arange(W)
+    expected = (u + d <= W - 1) & ~((u + d >= 80) & (u + d < 90))
+    assert torch.equal(valid[0, 0].bool(), expected.expand(H, W))

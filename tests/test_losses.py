@@ -350,3 +350,42 @@ def test_total_loss_weights_and_gradients():
         assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0, name
     loss2, _ = total_loss(tgt, [ref], tgt_d, [ref_d], [p], [pi], intrinsics(), weights=LossWeights(2.0, 0.0, 0.0))
     torch.testing.assert_close(loss2.detach(), 2 * terms["photo"])
+
+
+def test_the_target_from_reference_term_alone_has_a_gradient_through_its_weight():
+    """M = 1 - D_diff weights the photometric term and must carry the gradient to the reference depth
+    (the geometry term and the reverse direction gave it one anyway, so a detached M passed)."""
+    tgt, ref, tgt_d, ref_d, pose, _ = smooth_plane_scene()
+    ref_d = ref_d.clone().requires_grad_(True)
+    photo, _ = pairwise_loss(normalize_image(tgt), normalize_image(ref), tgt_d, ref_d, pose + 0.01, intrinsics())
+    photo.backward()
+    assert ref_d.grad.abs().sum() > 0
+
+
+def test_smoothness_is_normalised_over_the_valid_pixels_alone():
+    g = torch.Generator().manual_seed(13)
+    depth, img = 1 + torch.rand(1, 1, 12, 16, generator=g), torch.rand(1, 3, 12, 16, generator=g)
+    valid = torch.zeros(1, 1, 12, 16, dtype=torch.bool)
+    valid[..., :8] = True
+    torch.testing.assert_close(smooth_loss(depth, img, valid=valid), smooth_loss(depth[..., :8], img[..., :8]))
+
+
+def test_photo_frac_counts_the_pixels_that_reach_the_photometric_mean():
+    """SSIM's 3x3 window erodes the photometric mask by a pixel at its edges: fewer pixels reach the
+    mean than with L1 alone (a photo_frac of the undo validity alone did not see it)."""
+    tgt, ref, tgt_d, ref_d, pose, pose_inv, valid = _random_depth_scene()
+    args = (tgt, [ref], tgt_d, [ref_d], [pose], [pose_inv], intrinsics(), valid)
+    assert total_loss(*args)[1]["photo_frac"] < total_loss(*args, with_ssim=False)[1]["photo_frac"]
+
+
+def test_the_l1_residual_is_clamped_at_one():
+    """The release clamps |I_t - I_ref'| to [0, 1]; the smooth-plane residuals never reach 1."""
+    from integrations.sc_depth.model.geometry import inverse_warp
+
+    tgt, ref, depth, pose, _ = shift_scene()
+    n_t, n_r = normalize_image(tgt), normalize_image(ref)
+    photo, _ = pairwise_loss(n_t, n_r, depth, depth, 3 * pose, intrinsics(), with_ssim=False, with_mask=False,
+                             with_auto_mask=False, min_valid=100, align_corners=True)
+    warped, v, _, _ = inverse_warp(n_r, depth, depth, 3 * pose, intrinsics(), align_corners=True)
+    assert ((n_t - warped).abs() * v > 1).any()
+    torch.testing.assert_close(photo, ((n_t - warped).abs().clamp(max=1) * v).sum() / v.expand_as(warped).sum())

@@ -132,6 +132,76 @@ def test_the_figure_waits_for_a_hard_pruned_run_then_shows_the_first_seed(tmp_pa
     assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.parametrize("extra,needle", [(("--jobs", "0"), "--jobs and --threads must be >= 1"),
+                                          (("--augs", ","), "--augs names no setting"),
+                                          (("--sparsity", "2"), "--sparsity must be in [0, 1), got 2.0"),
+                                          (("--size", "32x96"), "size must be at least 64 on each side")])
+def test_bad_settings_are_one_line_before_any_run(tmp_path, tiny_world, capsys, extra, needle):
+    """--jobs 0 waited forever, --augs , was an IndexError, and a --sparsity or size that train
+    refuses failed each pruned run only after the dense ones had trained."""
+    study = load_example("prune_study")
+    out = tmp_path / "o"
+    assert study.main(["--data", str(tiny_world), "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1 and err.count(needle) == 1, err
+    assert not out.exists()
+
+
+def test_dense_root_runs_trained_with_other_settings_are_refused(tmp_path, tiny_world, capsys):
+    """The table's header stated the study's size for a dense row trained at another."""
+    study = load_example("prune_study")
+    for tag in ("all", "none"):
+        run = tmp_path / "d" / f"{tag}-s0"
+        run.mkdir(parents=True)
+        torch.save({"step": 300}, run / "last.pt")
+        (run / "config.json").write_text(json.dumps({"data": str(tiny_world), "size": [64, 96], "batch_size": 4,
+                                                     "seed": 0, "train_sequences": ["seq_00"], "preset": "kitti-mono",
+                                                     "aug": "augundo" if tag == "all" else "none"}))
+    argv = ["--data", str(tiny_world), "--out", str(tmp_path / "o"), "--dense-root", str(tmp_path / "d"), "--seeds", "0"]
+    assert study.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "all-s0: --size 64x96 (the study: 64x224)" in err and "none-s0: --size 64x96" in err, err
+
+
+def test_a_damaged_metrics_file_is_named(tmp_path):
+    study = load_example("prune_study")
+    job = study.commands(_args(study, tmp_path), "all", 0)[2]
+    job.metrics.parent.mkdir(parents=True)
+    job.metrics.write_text('{"depth": {"abs_rel"')
+    with pytest.raises(ValueError, match=r"metrics\.json: damaged, not JSON"):  # was a bare JSONDecodeError
+        study.read_row(job, "all", 0, "irregular")
+
+
+def test_ctrl_c_stops_the_running_jobs(tmp_path, monkeypatch):
+    import sys
+    import time
+
+    study = load_example("prune_study")
+    sleep = [sys.executable, "-c", "import time; time.sleep(60)"]
+    job = study.Job("a/dense", sleep, sleep, tmp_path / "a", tmp_path / "a" / "m.json", 10)
+    procs = []
+    real = study.subprocess.Popen
+
+    class Interrupted:
+        """A real subprocess; the scheduler's first look at it is the Ctrl-C."""
+
+        def __init__(self, *a, **k):
+            self.proc = real(*a, **k)
+            procs.append(self.proc)
+
+        def poll(self):
+            raise KeyboardInterrupt
+
+        def __getattr__(self, name):
+            return getattr(self.proc, name)
+
+    monkeypatch.setattr(study.subprocess, "Popen", Interrupted)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        study.run_jobs([job], 1, 1, tmp_path / "logs")
+    assert len(procs) == 1 and procs[0].poll() is not None and time.monotonic() - t0 < 30
+
+
 @pytest.mark.slow
 def test_tiny_study_runs_end_to_end(tiny_world, tmp_path):
     study = load_example("prune_study")

@@ -272,3 +272,28 @@ def test_plot_pruning_draws_sparsity_gap_and_library(tmp_path):
     assert json.loads((runs["pattern"] / "sparsity.json").read_text())["library_use"]
     with pytest.raises(ValueError, match="sparsity.json"):
         plot_pruning(tmp_path / "x.png", {"dense": runs["dense"]})
+
+
+def test_z_u_updates_are_counted_from_the_start_of_admm():
+    """ADMM from step 3 (10 steps, 6 of ADMM, 1 of fine-tuning), a Z/U update every 2 steps: rho grows
+    at steps 5 and 7 (counted from step 0 they would fall at 4, 6 and 8)."""
+    from integrations.sc_depth.model.networks import PoseResNet
+    from integrations.sc_depth.pruning import Pruner
+
+    torch.manual_seed(0)
+    pruner = Pruner({"pose": PoseResNet(18)}, "irregular", steps=10, admm_steps=6, finetune_steps=1, admm_every=2,
+                    rho=1.0, rho_growth=2.0)
+    pruner.layers = pruner.layers[:1]
+    grew, rho = [], None
+    for step in range(10):
+        pruner.advance(step)
+        if pruner.phase == "admm" and rho is not None and pruner.rho != rho:
+            grew.append(step)
+        rho = pruner.rho if pruner.phase == "admm" else None
+    assert grew == [5, 7]
+
+
+def test_filter_pruning_keeps_at_least_one_filter():
+    from integrations.sc_depth.pruning import filter_mask
+
+    assert filter_mask(torch.randn(1, 3, 3, 3), 0.556).any()

@@ -31,6 +31,7 @@ import re
 import shlex
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -39,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..args import length_list_text
+from ..args import csv_arg, length_list_text
 from ..loop import clear_unresumable
 from ..world.layout import check_world
 from .cli import USER_ERRORS
@@ -171,9 +172,23 @@ def is_done(folder: Path) -> bool:
     return True
 
 
+_CHILDREN: set[subprocess.Popen] = set()  # the train/eval processes of the runs now running (--jobs > 1)
+_CHILDREN_LOCK = threading.Lock()
+_INTERRUPTED = threading.Event()  # Ctrl-C: the runs stopped by it are not recorded as failed
+
+
+def stop_children() -> None:
+    """Ctrl-C with --jobs > 1: stop the runs' processes (a run resumes from its last checkpoint)."""
+    _INTERRUPTED.set()
+    with _CHILDREN_LOCK:
+        for child in _CHILDREN:
+            child.terminate()
+
+
 def run_job(job: Job, data: str, preset: str, train_opts: list[str], eval_opts: list[str],
             threads: int | None) -> dict:
-    """Train (resuming a killed run) and evaluate one run; returns and writes its ``result.json``."""
+    """Train (resuming a killed run) and evaluate one run; returns and writes its ``result.json``
+    (not when Ctrl-C stopped it: the same command then goes on with it)."""
     job.folder.mkdir(parents=True, exist_ok=True)
     clear_unresumable(job.folder)
     targv = train_argv(job, data, preset, train_opts) + (["--resume"] if (job.folder / "last.pt").exists() else [])
@@ -185,6 +200,8 @@ def run_job(job: Job, data: str, preset: str, train_opts: list[str], eval_opts: 
         else:
             _subprocess(job.folder, targv, eargv, threads)
     except Exception as e:  # a failing run is recorded; the others go on
+        if _INTERRUPTED.is_set():
+            return {"status": "interrupted", "error": None}
         result = {"status": "failed", "error": f"{type(e).__name__}: {e}".strip()}
         (job.folder / "error.txt").write_text(traceback.format_exc())
     result["seconds"] = round(time.monotonic() - start, 1)
@@ -217,7 +234,16 @@ def _subprocess(folder: Path, targv: list[str], eargv: list[str], threads: int) 
     base = [sys.executable, "-m", "integrations.sc_depth"]
     for cmd, argv, log in (("train", targv + ["--no-progress"], "train.log"), ("eval", eargv, "eval.log")):
         with open(folder / log, "a") as f:
-            code = subprocess.run([*base, cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+            with _CHILDREN_LOCK:
+                if _INTERRUPTED.is_set():
+                    raise RuntimeError("interrupted")
+                child = subprocess.Popen([*base, cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env)
+                _CHILDREN.add(child)
+            try:
+                code = child.wait()
+            finally:
+                with _CHILDREN_LOCK:
+                    _CHILDREN.discard(child)
         if code != 0:
             lines = (folder / log).read_text().strip().splitlines()
             raise RuntimeError(f"{cmd} exited with {code}: {lines[-1] if lines else ''}")
@@ -225,8 +251,17 @@ def _subprocess(folder: Path, targv: list[str], eargv: list[str], threads: int) 
 
 # ------------------------------------------------------------------------------------------ collect
 
+def _number(value) -> float:
+    """A metric as a float (None: NaN); TypeError for anything else, which :func:`read_run` names."""
+    if value is None:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"a metric is {value!r}, not a number")
+    return float(value)
+
+
 def _mean_odometry(odometry: dict, key: str) -> float:
-    vals = [m[key] for m in odometry.values() if isinstance(m, dict) and key in m]
+    vals = [_number(m[key]) for m in odometry.values() if isinstance(m, dict) and key in m]
     return float(np.mean(vals)) if vals else math.nan
 
 
@@ -255,7 +290,7 @@ def _row(folder: Path, m: re.Match) -> dict:
     metrics = read_json(metrics_file) if metrics_file.is_file() else None
     depth = (metrics or {}).get("depth", {})
     odometry = (metrics or {}).get("odometry", {})
-    row.update({k: depth.get(k, math.nan) for k in DEPTH_KEYS})
+    row.update({k: _number(depth.get(k, math.nan)) for k in DEPTH_KEYS})
     row.update({k: _mean_odometry(odometry, k) for k in ODOMETRY_KEYS})
     # no metrics.json: failed if the run says so, else pending (a result.json "ok" whose metrics were deleted reruns)
     row["status"] = "ok" if metrics is not None else ("failed" if result.get("status") == "failed" else "pending")
@@ -526,9 +561,12 @@ def main(argv: list[str]) -> int:
             raise ValueError(f"--baselines: unknown {', '.join(bad)}; choose from {', '.join(BASELINES)}")
         if args.seeds < 1 or args.jobs < 1:
             raise ValueError("--seeds and --jobs must be >= 1")
+        if args.threads is not None and args.threads < 1:
+            raise ValueError(f"--threads must be >= 1 (or left out: os.cpu_count()), got {args.threads}")
         sweep = parse_sweep(args.sweep)
         train = _check_train_opts(rest, args.data)
-        check_world(args.data, train.train_sequences)  # each run would fail on a wrong --data, one by one
+        # each run would fail on a wrong --data or sequence name, one by one, after its training
+        check_world(args.data, [*(train.train_sequences or []), *csv_arg(args.eval_sequences or "")])
     except (ValueError, FileNotFoundError) as e:
         parser.error(str(e))
     eval_opts = ["--vo-lengths", args.vo_lengths, "--align", args.align, "--device", train.device]  # eval where they train
@@ -541,7 +579,7 @@ def main(argv: list[str]) -> int:
             print(dry_run_line(j, args, rest, eval_opts))
         return 0
     try:
-        return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset), train.size)
+        return _run_all(jobs, args, rest, eval_opts, preset_codes(args.preset), train.size, train.steps)
     except USER_ERRORS as e:  # a damaged file of an earlier run, named
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -551,7 +589,7 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     """The options in which a finished run's config.json differs from what this command would train
     ({} when it has no config.json). Such a run would be skipped, so the table would mix settings."""
     from .options import read_config, resumable_options, train_options
-    from .runfiles import jsonish
+    from .runfiles import same_option
 
     config = job.folder / "config.json"
     if not config.is_file():
@@ -561,8 +599,8 @@ def planned_differences(job: Job, data: str, preset: str, train_opts: list[str])
     have["steps"] = last_step(job.folder / "log.csv")
     want = train_options(train_argv(job, data, preset, train_opts)).__dict__
     # where the run lives, and the options a --resume may change that do not change what it computes
-    ignore = {"out", "data"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})
-    return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and jsonish(have[k]) != jsonish(v)}
+    ignore = {"out"} | (resumable_options() - {"steps", "val_every", "val_frames", "device"})
+    return {k: (have.get(k), v) for k, v in want.items() if k not in ignore and k in have and not same_option(k, have[k], v)}
 
 
 def eval_protocol(args: argparse.Namespace, size: tuple[int, int]) -> dict:
@@ -590,17 +628,21 @@ def evaluated_differences(job: Job, want: dict) -> dict:
 
 
 def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_opts: list[str], codes: list[str],
-             size: tuple[int, int]) -> int:
-    """Train and evaluate the jobs not done (``size``: the training size the pass-through options set)."""
+             size: tuple[int, int], steps: int) -> int:
+    """Train and evaluate the jobs not done (``size``, ``steps``: the training size and steps the
+    pass-through options set)."""
     from tqdm import tqdm
 
     done = [j for j in jobs if is_done(j.folder)]
     protocol = eval_protocol(args, size) if done else {}
     stale = [(j, d) for j in done if (d := planned_differences(j, args.data, args.preset, rest)
                                       | evaluated_differences(j, protocol))]
+    # a run not yet evaluated that trained past --steps would be evaluated as it is (a resume trains no step)
+    stale += [(j, {"steps": (n, steps)}) for j in jobs
+              if j not in done and (n := last_step(j.folder / "log.csv") or 0) > steps]
     if stale:
         lines = [f"  {j.folder}: " + ", ".join(f"{k} {a!r} (now {b!r})" for k, (a, b) in d.items()) for j, d in stale[:10]]
-        print(f"error: {len(stale)} finished run(s) in {args.out} were trained or evaluated with other options and "
+        print(f"error: {len(stale)} run(s) in {args.out} were trained or evaluated with other options and "
               "would be reused as they are:\n" + "\n".join(lines) + "\nchoose another --out (or delete those runs)",
               file=sys.stderr)
         return 2
@@ -609,24 +651,41 @@ def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_op
 
         torch.set_num_threads(args.threads)
     todo = [j for j in jobs if j not in done]
-    threads = args.threads or os.cpu_count() or 1
+    threads = args.threads or os.cpu_count() or 1  # --threads is None or >= 1 (checked)
     per_job = None if args.jobs == 1 else max(1, threads // args.jobs)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="ablate", unit="run", dynamic_ncols=True)
     if len(todo) < len(jobs):
         bar.write(f"{len(jobs) - len(todo)} of {len(jobs)} runs already done: skipped")
     failed = []
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {pool.submit(run_job, j, args.data, args.preset, rest, eval_opts, per_job): j for j in todo}
-        for fut in as_completed(futures):
-            j, res = futures[fut], fut.result()
-            bar.update(1)
-            if res["status"] == "ok":
-                row = read_run(j.folder)
-                bar.write(f"{j.name}: abs_rel {row['abs_rel']:.4f} rmse {row['rmse']:.3f} a1 {row['a1']:.3f} "
-                          f"t_rel {row['t_rel']:.2f} ({res['seconds']:.0f} s)")
-            else:
-                failed.append(j.name)
-                bar.write(f"{j.name}: FAILED: {res['error']}")
+
+    def report(j: Job, res: dict) -> None:
+        bar.update(1)
+        if res["status"] == "ok":
+            row = read_run(j.folder)
+            bar.write(f"{j.name}: abs_rel {row['abs_rel']:.4f} rmse {row['rmse']:.3f} a1 {row['a1']:.3f} "
+                      f"t_rel {row['t_rel']:.2f} ({res['seconds']:.0f} s)")
+        else:
+            failed.append(j.name)
+            bar.write(f"{j.name}: FAILED: {res['error']}")
+
+    try:
+        if args.jobs == 1:  # in this thread, so that Ctrl-C stops the run at once
+            for j in todo:
+                report(j, run_job(j, args.data, args.preset, rest, eval_opts, None))
+        else:
+            pool = ThreadPoolExecutor(max_workers=args.jobs)
+            try:
+                futures = {pool.submit(run_job, j, args.data, args.preset, rest, eval_opts, per_job): j for j in todo}
+                for fut in as_completed(futures):
+                    report(futures[fut], fut.result())
+            finally:  # on Ctrl-C: no queued run starts, and the running ones are stopped
+                pool.shutdown(wait=False, cancel_futures=True)
+    except KeyboardInterrupt:
+        stop_children()
+        bar.close()
+        print(f"interrupted: {sum(is_done(j.folder) for j in jobs)} of {len(jobs)} runs done; the same command "
+              "goes on from there (a run resumes from its last checkpoint)", file=sys.stderr)
+        return 130
     bar.close()
     collect(args.out, codes, folders=[j.folder.name for j in jobs])
     print(f"wrote {Path(args.out) / 'results.csv'}, table.md, ablation.png")

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, repeated, size_arg
+from ..args import NETWORK_MIN_SIDE, DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, network_size_arg, repeated
 from ..world.layout import FrameDataset, read_split
 from . import plots
 from .cli import USER_ERRORS
@@ -156,7 +156,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     if size is None:
         size = opts.get("size") or (128, 416)
         try:
-            check_size(size)
+            check_size(size, NETWORK_MIN_SIDE)
         except (TypeError, ValueError) as e:
             raise ValueError(f"{ckpt_path}: its options say size {size!r} ({e}); pass --size HxW") from None
     size = tuple(size)
@@ -215,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the copies' augmentation: a horizontal flip, and a zoom-in by 1.0-1.1 for flip+zoom")
     p.add_argument("--align", choices=ALIGNS, default="scale",
                    help="trajectory alignment before the odometry errors (the release's VO script: 7dof)")
-    p.add_argument("--size", type=size_arg, default=None, metavar="HxW", help="input size (default: the run's training size)")
+    p.add_argument("--size", type=network_size_arg, default=None, metavar="HxW", help="input size (default: the run's training size)")
     p.add_argument("--garg-crop", action="store_true", help="evaluate depth inside the Garg crop")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="device")
     return p

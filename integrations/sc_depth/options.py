@@ -17,7 +17,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import check_size, csv_arg, flag_name, repeated, shown_default, size_arg, yes_no_arg
+from ..args import NETWORK_MIN_SIDE, check_size, csv_arg, flag_name, network_size_arg, repeated, shown_default, size_arg, yes_no_arg
 from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
@@ -73,7 +73,8 @@ class TrainOptions:
                                 type=yes_no_arg, metavar="yes|no")
     steps: int = option(1000, "total optimisation steps", low=1, resumable=True)
     batch_size: int = option(4, "snippets per step (per process under torchrun)", low=1)
-    size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32", type=size_arg, metavar="HxW")
+    size: tuple[int, int] = option((128, 416), "frame size HxW, multiples of 32, at least 64", type=network_size_arg,
+                                   metavar="HxW")
     seed: int = option(0, "seed of the initialisation, the batch order and the augmentations", low=0, high=2**63 - 1)
     train_sequences: list[str] | None = option(None, "sequences to train on", type=csv_arg, metavar="A,B",
                                                shown="the names in train.txt")
@@ -191,9 +192,9 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
     for key, value in data.items():
         if not _fits(value, hints[key]):
             raise ValueError(f"{p}: option {key!r} must be {_describe(hints[key])}, got {json.dumps(value)}")
-        if meta[key].get("type") is size_arg and value is not None:  # JSON has lists: the field's tuple
+        if meta[key].get("type") in (size_arg, network_size_arg) and value is not None:  # JSON lists: the tuple
             try:
-                check_size(value)
+                check_size(value, NETWORK_MIN_SIDE if meta[key]["type"] is network_size_arg else 32)
             except ValueError as e:
                 raise ValueError(f"{p}: option {key!r}: {e}") from None
             data[key] = tuple(value)

@@ -82,7 +82,7 @@ def read_split(root: str | Path, split: str, required: bool = False) -> list[str
 def check_world(root: str | Path, sequences: list[str] | None = None) -> None:
     """Before a study starts its runs (each of which would fail on its own): ``root`` is a folder with
     a ``train.txt`` and a ``test.txt`` that lists scenes, and each listed scene (and each of
-    ``sequences``, the training ones named on the command line) is a folder there. The runs read the
+    ``sequences``, the ones named on the command line) is a folder there. The runs read the
     scenes themselves; this only catches a wrong or unprepared ``--data`` at once.
 
     Raises:
@@ -95,7 +95,7 @@ def check_world(root: str | Path, sequences: list[str] | None = None) -> None:
     missing = [n for n in dict.fromkeys(names) if not (root / n).is_dir()]
     if missing:
         raise FileNotFoundError(f"--data {root}: no scene folder {', '.join(missing)} (named in its split files "
-                                "or by --train-sequences)")
+                                "or on the command line)")
 
 
 @dataclass(frozen=True)

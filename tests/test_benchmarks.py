@@ -210,3 +210,22 @@ def test_augment_floor_is_augundos_own_resampling_and_stages_keep_the_draws():
         torch.testing.assert_close(back, undone[idx], atol=1e-5, rtol=0)
         checked += len(idx)
     assert checked > 0
+
+
+def test_step_before_after_takes_the_start_up_out(tmp_path, capsys, monkeypatch):
+    """s/step = (T(long) - T(short)) / (long - short): trees with 5 s and 1 s of start-up and 1.5 and
+    1.0 s a step give 1.50x; the trees alternate, the first one first in even rounds."""
+    bench = load_example("step_before_after", "benchmarks")
+    calls = []
+
+    def fake(tree, data, size, steps, threads):
+        calls.append((tree.name, steps))
+        return (5 + 1.5 * steps) if tree.name == "old" else (1 + 1.0 * steps)
+
+    monkeypatch.setattr(bench, "seconds", fake)
+    assert bench.main(["--before", str(tmp_path / "old"), "--after", str(tmp_path / "new"), "--rounds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "before: median 1.500 s/step" in out and "after: median 1.000 s/step" in out and "= 1.50x" in out
+    assert calls == [("old", 2), ("old", 14), ("new", 2), ("new", 14), ("new", 2), ("new", 14), ("old", 2), ("old", 14)]
+    with pytest.raises(SystemExit):
+        bench.main(["--before", "x", "--short", "3", "--long", "3"])

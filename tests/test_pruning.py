@@ -297,3 +297,28 @@ def test_filter_pruning_keeps_at_least_one_filter():
     from integrations.sc_depth.pruning import filter_mask
 
     assert filter_mask(torch.randn(1, 3, 3, 3), 0.556).any()
+
+
+def test_a_shrunk_resnet50_depth_net_gives_the_masked_nets_outputs():
+    """--num-layers 50: the bottlenecks' 3x3 conv2 lose filters, and conv2's BatchNorm and conv3's
+    inputs shrink with them (no test built a shrunk bottleneck before)."""
+    from integrations.sc_depth.pruning.shrink import ShrunkBottleneck
+
+    torch.manual_seed(0)
+    net = DispResNet(50).double()
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            with torch.no_grad():
+                m.weight.uniform_(0.5, 1.5), m.bias.uniform_(-0.5, 0.5)
+                m.running_mean.uniform_(-0.2, 0.2), m.running_var.uniform_(0.5, 2.0)
+    pruner = Pruner({"depth": net}, "filter", steps=0, admm_steps=0, finetune_steps=0)
+    pruner.advance(0)
+    small = copy.deepcopy(net)
+    shrink(small, kept_channels(pruner.masks)["depth"])
+    assert sum(isinstance(m, ShrunkBottleneck) for m in small.modules()) == 16
+    x = torch.rand(1, 3, 64, 96, dtype=torch.float64)
+    with torch.no_grad():
+        net.eval(), small.eval()
+        assert all(torch.allclose(u, v, atol=1e-10, rtol=1e-10) for u, v in zip(net(x), small(x)))
+    count = lambda n: sum(p.numel() for p in n.encoder.parameters())  # noqa: E731
+    assert count(small) < count(net)

@@ -1,6 +1,7 @@
 """The reader of SC-Depth's prepared layout, on a hand-made KITTI-shaped folder and on the world."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -201,3 +202,39 @@ def test_named_frames_are_ordered_by_the_numbers_in_their_names(tmp_path: Path) 
     cv2.imwrite(str(scene / "frame_\u00b2.png"), np.zeros((8, 8, 3), np.uint8))  # a superscript: not a number
     names = [p.name for p in data.read_sequence(scene).frames]
     assert names == ["frame_1.png", "frame_2.png", "frame_10.png", "frame_11.png", "frame_\u00b2.png"]
+
+
+def test_frame_items_are_their_own_frame_with_k_at_the_output_size(tiny_world: Path) -> None:
+    """FrameDataset (evaluation, VO) was checked for shapes and the pose only: an unscaled K or the
+    depth of the previous frame passed."""
+    seq = data.read_sequence(tiny_world / "seq_00")
+    frames = data.FrameDataset(seq, size=(32, 128))
+    for k in (0, 5, 11):
+        item = frames[k]
+        assert np.allclose(item["intrinsics"].numpy(), data.scale_intrinsics(seq.K, (64, 224), (32, 128)))
+        assert torch.equal(item["depth"][0], data.depth_tensor(np.load(seq.depth[k]), (32, 128))[0])
+        image = data.image_tensor(cv2.imread(str(seq.frames[k]))[..., ::-1], (32, 128))
+        assert torch.equal(item["image"], image)
+    native = data.FrameDataset(seq, size=(32, 128), native_depth=True)[7]
+    assert torch.equal(native["depth"][0], torch.from_numpy(np.load(seq.depth[7])))
+
+
+def test_images_come_out_rgb(tmp_path: Path) -> None:
+    scene = tmp_path / "scene"
+    scene.mkdir()
+    np.savetxt(scene / "cam.txt", np.array([[40.0, 0, 16], [0, 40, 16], [0, 0, 1]]))
+    for k in range(3):
+        cv2.imwrite(str(scene / f"{k}.png"), np.full((32, 32, 3), (0, 0, 255), np.uint8))  # BGR red
+    assert data.load_image(scene / "0.png")[0, 0].tolist() == [255, 0, 0]
+    image = data.FrameDataset(scene, size=(32, 32))[1]["image"]
+    assert image[0].min() == 1 and image[1:].max() == 0
+
+
+def test_a_mirrored_pose_is_not_a_rotation(tiny_world: Path, tmp_path: Path) -> None:
+    """R^T R = I holds for a reflection too; its determinant is -1 (a flipped axis in a pose export)."""
+    seq = Path(shutil.copytree(tiny_world / "seq_00", tmp_path / "seq"))
+    rows = np.loadtxt(seq / "poses.txt")
+    rows[4, [1, 5, 9]] *= -1  # the second column of R negated
+    np.savetxt(seq / "poses.txt", rows, fmt="%.12e")
+    with pytest.raises(ValueError, match=r"line 5's 3x3 block is not a rotation .*det -1"):
+        data.read_sequence(seq)

@@ -536,3 +536,78 @@ def test_eval_path_elu_is_elu_to_float_rounding():
     torch.testing.assert_close(_elu_(special.clone()), F.elu(special), equal_nan=True, rtol=0, atol=0)
     y = torch.randn(3, 4)
     assert _elu_(y) is y  # in place, as the block's nn.ELU(inplace=True)
+
+
+def _bn(x, sd, p):
+    return F.batch_norm(x, sd[f"{p}.running_mean"], sd[f"{p}.running_var"], sd[f"{p}.weight"], sd[f"{p}.bias"],
+                        training=False, eps=1e-5)
+
+
+def _torchvision_features(sd, x, bottleneck):
+    """torchvision's ResNet forward written out from its published architecture (eval-mode BN)."""
+    f0 = F.relu(_bn(F.conv2d(x, sd["conv1.weight"], stride=2, padding=3), sd, "bn1"))
+    x, feats = F.max_pool2d(f0, 3, 2, 1), [f0]
+    for stage, n in enumerate((3, 4, 6, 3) if bottleneck else (2, 2, 2, 2), start=1):
+        for blk in range(n):
+            p, stride = f"layer{stage}.{blk}", (2 if stage > 1 and blk == 0 else 1)
+            if bottleneck:
+                out = F.relu(_bn(F.conv2d(x, sd[f"{p}.conv1.weight"]), sd, f"{p}.bn1"))
+                out = F.relu(_bn(F.conv2d(out, sd[f"{p}.conv2.weight"], stride=stride, padding=1), sd, f"{p}.bn2"))
+                out = _bn(F.conv2d(out, sd[f"{p}.conv3.weight"]), sd, f"{p}.bn3")
+            else:
+                out = F.relu(_bn(F.conv2d(x, sd[f"{p}.conv1.weight"], stride=stride, padding=1), sd, f"{p}.bn1"))
+                out = _bn(F.conv2d(out, sd[f"{p}.conv2.weight"], padding=1), sd, f"{p}.bn2")
+            if f"{p}.downsample.0.weight" in sd:
+                x = _bn(F.conv2d(x, sd[f"{p}.downsample.0.weight"], stride=stride), sd, f"{p}.downsample.1")
+            x = F.relu(out + x)
+        feats.append(x)
+    return feats
+
+
+@pytest.mark.parametrize("num_layers", [18, 50])
+def test_encoder_features_are_torchvisions_forward(num_layers):
+    """Only names, shapes and counts were compared with torchvision: a block without its residual
+    add, or a ReLU left out, passed every test."""
+    torch.manual_seed(0)
+    enc = ResNetEncoder(num_layers).double().eval()
+    with torch.no_grad():
+        for m in enc.modules():  # BN statistics away from the identity, so a skipped BN shows
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.bias.uniform_(-0.5, 0.5)
+        x = torch.randn(1, 3, 64, 96, dtype=torch.float64)
+        got = enc(x)
+        ref = _torchvision_features(enc.encoder.state_dict(), x, bottleneck=num_layers == 50)
+    for k, (a, b) in enumerate(zip(got, ref)):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9, msg=f"feature {k}")
+
+
+def test_pose_net_stacks_img1_first_and_normalises_both():
+    """pose_net(A, B): conv1 channels 0..2 see A (the release's cat([img1, img2])); the old order test
+    (out != net(x2, x1)) also passes with the frames swapped."""
+    torch.manual_seed(3)
+    net = PoseResNet(18).eval()
+    x1, x2, x3 = (torch.rand(1, 3, 64, 96) for _ in range(3))
+    with torch.no_grad():
+        net.encoder.encoder.conv1.weight[:, 3:].zero_()  # only the first frame's channels left
+        assert torch.equal(net(x1, x2), net(x1, x3))
+        assert not torch.allclose(net(x1, x2), net(x3, x2))
+        raw = PoseResNet(18, normalize_input=False).eval()
+        raw.load_state_dict(net.state_dict())
+        torch.testing.assert_close(net(x1, x2), raw(normalize_image(x1), normalize_image(x2)))
+
+
+def test_pose_decoder_is_the_releases_operations():
+    torch.manual_seed(4)
+    net = PoseResNet(18).eval()
+    dec = net.decoder.net
+    with torch.no_grad():
+        for m in dec:  # biases below zero, so that each ReLU clips something
+            m.bias.uniform_(-0.3, 0.1)
+        f = [torch.randn(2, 512, 2, 3)]
+        x = F.relu(F.conv2d(f[-1], dec[0].weight, dec[0].bias))
+        x = F.relu(F.conv2d(x, dec[1].weight, dec[1].bias, padding=1))
+        x = F.relu(F.conv2d(x, dec[2].weight, dec[2].bias, padding=1))
+        ref = 0.01 * F.conv2d(x, dec[3].weight, dec[3].bias).mean((2, 3))
+        torch.testing.assert_close(net.decoder(f), ref, rtol=1e-5, atol=1e-9)

@@ -288,3 +288,16 @@ def test_export_of_an_export_file_is_refused_by_name(runs, tmp_path):
     ex.export(runs["filter"], tmp_path / "small.pt", shrink_filters=True)
     with pytest.raises(ValueError, match=r"small\.pt: already an export file"):  # was a load_state_dict traceback
         ex.export(tmp_path / "small.pt", tmp_path / "again.pt")
+
+
+def test_export_without_shrink_holds_both_networks_step_and_options(runs, tmp_path):
+    """The old test compared depth_net only: a dense export with a freshly initialised pose net passed."""
+    out = ex.export(runs["pattern"], tmp_path / "d.pt")
+    saved = torch.load(tmp_path / "d.pt", weights_only=False)
+    ckpt = torch.load(runs["pattern"] / "last.pt", weights_only=False)
+    for net in ("depth_net", "pose_net"):
+        assert saved[net].keys() == ckpt[net].keys(), net
+        assert all(torch.equal(saved[net][k], ckpt[net][k]) for k in ckpt[net]), net
+    assert saved["step"] == ckpt["step"] == 2 and saved["options"] == ckpt["options"]
+    assert saved["pruning"] == {"method": "pattern", "phase": "finetune"} and saved["channels"] is None
+    assert out["channels"] is None

@@ -1,6 +1,7 @@
 """The synthetic driving world: layout on disk, determinism, exact geometry, bad input, speed."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import types
@@ -296,3 +297,52 @@ def _cpu_seconds() -> float:
 
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def test_cam_txt_is_kittis_k_scaled_row_by_row(tiny_world):
+    """fy and cy were never checked (fy scaled by W / 1242 instead of H / 375 passed every test)."""
+    h, w = SMALL
+    K = np.loadtxt(tiny_world / "seq_00" / "cam.txt")
+    expected = np.array([[721.5377 * w / 1242, 0, 609.5593 * w / 1242],
+                         [0, 721.5377 * h / 375, 172.854 * h / 375], [0, 0, 1]])
+    np.testing.assert_allclose(K, expected, rtol=1e-9)
+
+
+def test_rays_pass_through_the_pixel_centres_and_the_quarter_samples():
+    K = world_render.kitti_intrinsics(*SMALL)
+    Kinv = np.linalg.inv(K)
+    for ss, offsets in ((1, [0.0]), (2, [-0.25, 0.25])):
+        grid = world_render.ray_grid(K, *SMALL, ss)
+        for v, u in ((0, 0), (SMALL[0] - 1, SMALL[1] - 1), (17, 101)):
+            for a, dv in enumerate(offsets):
+                for b, du in enumerate(offsets):
+                    expected = Kinv @ [u + du, v + dv, 1.0]
+                    np.testing.assert_allclose(grid[v * ss + a, u * ss + b], expected, rtol=0, atol=1e-6)
+
+
+def test_ground_depth_is_camera_z_at_every_pixel_centre():
+    """Depth on the road equals the exact ray-plane depth z = -o_y / (R K^-1 [u v 1])_y everywhere,
+    across the whole width (the old check looked at 16 centre columns with 6 %: ray length passed)."""
+    scene = world_build.build_scene([0, 0], 3, moving_objects=0)
+    K = world_render.kitti_intrinsics(*SMALL)
+    _, depth, _ = world_render.FrameRenderer(scene, K, SMALL).render(1)
+    R, o = scene.poses[1][:3, :3], scene.poses[1][:3, 3]
+    v, u = np.mgrid[0:SMALL[0], 0:SMALL[1]].astype(np.float64)
+    d = np.einsum("ij,hwj->hwi", R @ np.linalg.inv(K), np.stack([u, v, np.ones_like(u)], -1))
+    with np.errstate(divide="ignore"):
+        z = np.where(d[..., 1] > 0, -o[1] / d[..., 1], np.inf)
+    road = np.isclose(depth, z, rtol=1e-4)
+    bottom = slice(SMALL[0] * 3 // 4, None)
+    assert road[bottom].mean() > 0.5  # most of the bottom quarter is road, at its exact depth
+    far = np.abs(u - K[0, 2]) > SMALL[1] / 4  # off-centre, where ray length and z differ by 10 % or more
+    assert road[bottom][far[bottom]].sum() > 500, road[bottom][far[bottom]].sum()
+    assert np.all(depth[road] > 0)
+
+
+def test_the_moving_mask_is_every_pixel_a_moving_car_changes():
+    scene = world_build.build_scene([0, 0], 4, moving_objects=2)
+    K = world_render.kitti_intrinsics(*SMALL)
+    _, d_cars, moving = world_render.FrameRenderer(scene, K, SMALL).render(0)
+    _, d_empty, _ = world_render.FrameRenderer(dataclasses.replace(scene, cars=[]), K, SMALL).render(0)
+    assert moving.sum() > 20
+    assert np.array_equal(moving, d_cars != d_empty)

@@ -158,3 +158,15 @@ def test_wrap_moves_nested_tensors_and_is_true_without_len() -> None:
     assert moved["refs"][1].is_meta and moved["cam"]["K"].is_meta and moved["nt"].k.is_meta
     assert moved["nt"].name == "x" and moved["name"] == ["a"] and isinstance(moved["nt"], Cam)
     assert bool(augundo.wrap(iter([]), PIPE))  # truth without a len()
+
+
+def test_iterating_a_wrap_again_is_a_new_epoch_with_new_draws() -> None:
+    """One generator for the whole life of the wrap: a second pass (epoch 2) must not replay epoch 1,
+    while a fresh wrap with the same seed does."""
+    loader = DataLoader(DictSet(), batch_size=BS)
+    wrapped = augundo.wrap(loader, PIPE, generator=7)
+    epoch1 = [r.matrix for _, r, _ in wrapped]
+    epoch2 = [r.matrix for _, r, _ in wrapped]
+    fresh = [r.matrix for _, r, _ in augundo.wrap(loader, PIPE, generator=7)]
+    assert all(torch.equal(a, b) for a, b in zip(epoch1, fresh))
+    assert not all(torch.equal(a, b) for a, b in zip(epoch1, epoch2))

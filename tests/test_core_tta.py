@@ -154,3 +154,24 @@ def test_float16_copies_far_apart_merge_in_float32() -> None:
     res = augundo.tta(lambda b: next(outputs), batch, pipe, n=2, generator=0)
     assert res.pred.dtype == res.spread.dtype == torch.float16 and bool((res.count == 2).all())
     assert bool((res.pred == 300).all()) and bool((res.spread == 300).all())
+
+
+def test_median_spread_is_over_the_seen_copies_only() -> None:
+    """n = 3 with one zoomed copy: a border pixel is seen by the original (0) and the unzoomed copy (4):
+    median 2, MAD 2. The zoomed copy's fill there (2, |2 - 2| = 0) must not pull the MAD to 1."""
+    batch = make_batch(1)
+    pipe = augundo.Pipeline([Resize((1.5, 1.5), p=0.5)])
+    two_copies = {k: v.repeat(2, *[1] * (v.ndim - 1)) for k, v in batch.items()}  # as tta stacks them
+    seed = next(s for s in range(100) if int((pipe(two_copies, generator=s)[1].zoom > 1).sum()) == 1)
+
+    def model(b):
+        same = torch.equal(b["image"], batch["image"])
+        value = 0.0 if not calls else (4.0 if same else 2.0)
+        calls.append(1)
+        return torch.full((1, 1, 32, 64), value)
+
+    calls = []
+    res = augundo.tta(model, batch, pipe, n=3, merge="median", generator=seed, chunk=1)
+    two = res.count == 2
+    assert int(two.sum()) > 0
+    assert bool((res.pred[two] == 2).all()) and bool((res.spread[two] == 2).all())

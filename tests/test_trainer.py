@@ -831,3 +831,124 @@ def test_a_config_with_a_huge_integer_is_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         parse_train(["--config", str(cfg), "--data", str(tmp_path), "--out", str(tmp_path / "r")])
     assert f"{cfg}: not a JSON config file" in capsys.readouterr().err
+
+
+def _off_centre_snippet(b: int = 8) -> Snippet:
+    """A snippet whose principal point is NOT the image centre: with cx = (W-1)/2, cx' = W-1-cx is cx,
+    so a flip bug in the loss K's cx is invisible."""
+    s = Snippet.from_batch(make_batch(b, SIZE), torch.device("cpu"))
+    k = s.K.clone()
+    k[:, 0, 2] += 7.0
+    k[:, 1, 2] -= 3.0
+    return Snippet(s.tgt, s.refs, k)
+
+
+def _mirrored_k(k: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """Independent float64: K' = T(-1/2) A T(1/2) K, column 0 negated where A flips (the mirrored world)."""
+    t = torch.eye(3, dtype=torch.float64).repeat(m.shape[0], 1, 1)
+    t_plus, t_minus = t.clone(), t.clone()
+    t_plus[:, :2, 2], t_minus[:, :2, 2] = 0.5, -0.5
+    out = t_minus @ m @ t_plus @ k.double()
+    flip = torch.linalg.det(m[:, :2, :2]) < 0
+    out[flip, :, 0] *= -1
+    return out
+
+
+def test_standard_mode_moves_refs_pose_input_and_k_with_the_target():
+    s = _off_centre_snippet()
+    m = sc_depth_standard_matrix(8, SIZE, torch.Generator().manual_seed(1))
+    assert bool((torch.linalg.det(m[:, :2, :2]) < 0).any())  # some samples are flipped
+    v = make_views("standard", s, None, torch.Generator().manual_seed(1))
+    # the pose net sees the same augmented snippet as the depth net (SC-Depth flips both)
+    assert torch.equal(v.pose_in.tgt, v.depth_in.tgt) and torch.equal(v.loss.tgt, v.depth_in.tgt)
+    assert all(torch.equal(a, b) for a, b in zip(v.pose_in.refs, v.loss.refs))
+    for r, got in zip(s.refs, v.loss.refs):  # each reference follows the target's geometry
+        want, _ = augundo.apply_matrix({"image": r}, m)
+        assert torch.equal(got, want["image"])
+    torch.testing.assert_close(v.loss.K.double(), _mirrored_k(s.K, m), rtol=0, atol=1e-3)
+
+
+def test_naive_flip_gives_the_mirrored_world_k():
+    s = _off_centre_snippet(2)
+    pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0), augundo.Brightness((0.5, 0.5), p=1.0)])
+    v = make_views("naive", s, pipe, torch.Generator().manual_seed(0))
+    w = SIZE[1]
+    assert bool((v.loss.K[:, 0, 0] > 0).all())  # fx stays positive
+    torch.testing.assert_close(v.loss.K[:, 0, 2], w - 1 - s.K[:, 0, 2])
+    torch.testing.assert_close(v.loss.K[:, 1:], s.K[:, 1:])
+
+
+def test_augundo_without_ref_augmentation_keeps_pose_and_loss_original():
+    s = Snippet.from_batch(make_batch(2, SIZE), torch.device("cpu"))
+    v = make_views("augundo", s, augundo.Pipeline([augundo.HorizontalFlip(p=1.0)]),
+                   torch.Generator().manual_seed(0), augment_refs=False)
+    assert v.pose_in is s and v.loss is s and v.augmented_frames == 1
+
+
+class _Disp(torch.nn.Module):
+    """Disparity = first channel + 1 (commutes with a flip): undone depth = 1 / (tgt + 1) exactly."""
+
+    def forward(self, x):
+        return [x[:, :1] + 1.0]
+
+
+class _Pose(torch.nn.Module):
+    """A pose that reads its arguments' order: (a, b) and (b, a) give opposite vectors."""
+
+    def forward(self, a, b):
+        return (a.mean((1, 2, 3)) - b.mean((1, 2, 3)))[:, None].repeat(1, 6)
+
+
+@pytest.mark.parametrize("augment_refs", [False, True])
+def test_the_step_undoes_every_augmented_depth_and_asks_poses_both_ways(world, tmp_path, augment_refs):
+    t = Trainer(opts(world, tmp_path / "r", aug="augundo", augment_refs=augment_refs))
+    t.pipe = augundo.Pipeline([augundo.HorizontalFlip(p=1.0)])
+    t.depth_net, t.pose_net = _Disp(), _Pose()
+    s = Snippet.from_batch(next(t.batches()), t.device)
+    views = make_views("augundo", s, t.pipe, t.aug_generator, augment_refs=augment_refs)
+    pred = t.predict(views)
+    for frame, depth in zip([s.tgt, *s.refs], pred.depths):  # back in the original frame
+        torch.testing.assert_close(depth[0], 1.0 / (frame[:, :1] + 1.0))
+    for fwd, inv in zip(pred.poses, pred.poses_inv):
+        assert not torch.allclose(fwd, torch.zeros(())) and torch.allclose(inv, -fwd)
+
+
+def test_train_step_hands_augment_refs_to_the_views(world, tmp_path, monkeypatch):
+    import integrations.sc_depth.trainer as tr
+
+    seen = []
+    real = tr.make_views
+    monkeypatch.setattr(tr, "make_views", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
+    t = Trainer(opts(world, tmp_path / "r", aug="augundo", augment_refs=True, steps=1))
+    t.train_step(next(t.batches()))
+    assert seen[0].augmented_frames == 3 and seen[0].record.batch_size == 3 * 2
+
+
+@pytest.mark.parametrize("change", [dict(aug="augundo"), dict(seed=1), dict(augment_refs=True)])
+def test_resume_refuses_a_changed_augmentation(world, tmp_path, change):
+    run = tmp_path / "r"
+    train(opts(world, run, steps=1, aug="standard"))
+    with pytest.raises(ValueError, match=next(iter(change))):
+        train(opts(world, run, steps=2, resume=True, **{"aug": "standard", **change}))
+
+
+def test_unseen_reference_depth_never_reaches_the_loss(world, tmp_path):
+    """--augment-refs yes: each reference's depth is masked by its own undo validity (ref_valids);
+    garbage exactly where a reference depth was unseen must leave the loss as it is."""
+    from integrations.sc_depth.modes import Predictions
+
+    t = Trainer(opts(world, tmp_path / "r", aug="augundo", augment_refs=True))
+    t.pipe = augundo.Pipeline([augundo.Translate(0.3, p=1.0), augundo.Rotate((-30.0, 30.0), p=1.0)])
+    views = make_views("augundo", Snippet.from_batch(next(t.batches()), t.device), t.pipe, t.aug_generator,
+                       augment_refs=True)
+    with torch.no_grad():
+        pred = t.predict(views)
+        loss, _ = t.compute_losses(views, pred)
+        g = torch.Generator().manual_seed(1)
+        refs = []
+        for depth, valid in zip(pred.depths[1:], pred.valids[1:]):
+            assert not bool(valid.all())  # the case exists
+            refs.append([torch.where(valid, depth[0], 0.1 + 50 * torch.rand(depth[0].shape, generator=g))])
+        garbage, _ = t.compute_losses(views, Predictions([pred.depths[0], *refs], pred.valids, pred.poses,
+                                                         pred.poses_inv))
+    assert torch.equal(loss, garbage)

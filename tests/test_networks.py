@@ -538,27 +538,27 @@ def test_eval_path_elu_is_elu_to_float_rounding():
     assert _elu_(y) is y  # in place, as the block's nn.ELU(inplace=True)
 
 
-def _bn(x, sd, p):
+def _bn_eval(x, sd, p):
     return F.batch_norm(x, sd[f"{p}.running_mean"], sd[f"{p}.running_var"], sd[f"{p}.weight"], sd[f"{p}.bias"],
                         training=False, eps=1e-5)
 
 
 def _torchvision_features(sd, x, bottleneck):
     """torchvision's ResNet forward written out from its published architecture (eval-mode BN)."""
-    f0 = F.relu(_bn(F.conv2d(x, sd["conv1.weight"], stride=2, padding=3), sd, "bn1"))
+    f0 = F.relu(_bn_eval(F.conv2d(x, sd["conv1.weight"], stride=2, padding=3), sd, "bn1"))
     x, feats = F.max_pool2d(f0, 3, 2, 1), [f0]
     for stage, n in enumerate((3, 4, 6, 3) if bottleneck else (2, 2, 2, 2), start=1):
         for blk in range(n):
             p, stride = f"layer{stage}.{blk}", (2 if stage > 1 and blk == 0 else 1)
             if bottleneck:
-                out = F.relu(_bn(F.conv2d(x, sd[f"{p}.conv1.weight"]), sd, f"{p}.bn1"))
-                out = F.relu(_bn(F.conv2d(out, sd[f"{p}.conv2.weight"], stride=stride, padding=1), sd, f"{p}.bn2"))
-                out = _bn(F.conv2d(out, sd[f"{p}.conv3.weight"]), sd, f"{p}.bn3")
+                out = F.relu(_bn_eval(F.conv2d(x, sd[f"{p}.conv1.weight"]), sd, f"{p}.bn1"))
+                out = F.relu(_bn_eval(F.conv2d(out, sd[f"{p}.conv2.weight"], stride=stride, padding=1), sd, f"{p}.bn2"))
+                out = _bn_eval(F.conv2d(out, sd[f"{p}.conv3.weight"]), sd, f"{p}.bn3")
             else:
-                out = F.relu(_bn(F.conv2d(x, sd[f"{p}.conv1.weight"], stride=stride, padding=1), sd, f"{p}.bn1"))
-                out = _bn(F.conv2d(out, sd[f"{p}.conv2.weight"], padding=1), sd, f"{p}.bn2")
+                out = F.relu(_bn_eval(F.conv2d(x, sd[f"{p}.conv1.weight"], stride=stride, padding=1), sd, f"{p}.bn1"))
+                out = _bn_eval(F.conv2d(out, sd[f"{p}.conv2.weight"], padding=1), sd, f"{p}.bn2")
             if f"{p}.downsample.0.weight" in sd:
-                x = _bn(F.conv2d(x, sd[f"{p}.downsample.0.weight"], stride=stride), sd, f"{p}.downsample.1")
+                x = _bn_eval(F.conv2d(x, sd[f"{p}.downsample.0.weight"], stride=stride), sd, f"{p}.downsample.1")
             x = F.relu(out + x)
         feats.append(x)
     return feats

@@ -385,7 +385,7 @@ def test_finished_runs_trained_on_other_data_are_not_reused(done, tiny_world, tm
     assert ablate.main(_argv(other, out)) == 2
     err = capsys.readouterr().err
     assert f"now {str(other)!r}" in err and "choose another --out" in err, err
-    assert ablate.main(_argv(tiny_world, out)) == 0  # the same folder however spelled: reused
+    assert ablate.main(_argv(tiny_world / ".." / tiny_world.name, out)) == 0  # the same folder, spelled otherwise: reused
     capsys.readouterr()
 
 
@@ -488,3 +488,22 @@ def test_ctrl_c_with_parallel_jobs_stops_their_processes(tmp_path):
     finally:
         ablate.subprocess.Popen = real
         ablate._INTERRUPTED.clear()
+
+
+def test_trapped_uses_exactly_the_last_50_steps_the_mean_t_fwd_and_a_tenth(tmp_path):
+    from integrations.sc_depth.stats import trapped
+
+    def csv_of(rows: list[tuple[float, float]]) -> Path:
+        path = tmp_path / f"w{len(list(tmp_path.iterdir()))}.csv"
+        path.write_text("step,t_norm,t_fwd\n" + "".join(f"{i},{n},{f}\n" for i, (n, f) in enumerate(rows, 1)))
+        return path
+
+    blind = [(0.01, 0.0)] * 100
+    # step -51 cancels step -50: only a window of exactly 50 sees mean t_fwd 0.06 / 50 = 0.0012 >= 0.001
+    assert trapped(csv_of(blind + [(0.01, -0.06), (0.01, 0.06)] + [(0.01, 0.0)] * 49)) is False
+    assert trapped(csv_of(blind + [(0.01, -0.06), (0.01, 0.06)] + [(0.01, 0.0)] * 48)) is True  # both inside
+    # |mean t_fwd|, not mean |t_fwd|: steps that flip the order both ways average out
+    assert trapped(csv_of([(0.01, 0.005), (0.01, -0.005)] * 30)) is True
+    # the threshold is a tenth of t_norm
+    assert trapped(csv_of([(0.01, 0.00099)] * 60)) is True
+    assert trapped(csv_of([(0.01, 0.00101)] * 60)) is False

@@ -573,3 +573,35 @@ def test_a_jpeg_with_data_after_its_end_marker_is_read_and_a_cut_one_is_not(data
     frame.write_bytes(raw[: len(raw) * 2 // 3])
     with pytest.raises(ValueError, match="truncated JPEG"):
         load_image(frame)
+
+
+def test_atomic_write_syncs_the_whole_temp_file_before_the_rename(tmp_path, monkeypatch):
+    import os
+
+    import integrations.sc_depth.runfiles as rf
+
+    events = []
+    real_replace = os.replace
+    monkeypatch.setenv("AUGUNDO_FSYNC", "1")
+    monkeypatch.setattr(rf.os, "fsync", lambda fd: events.append(("fsync", os.fstat(fd).st_size)))
+    monkeypatch.setattr(rf.os, "replace", lambda a, b: (events.append(("replace", Path(a).name)), real_replace(a, b)))
+    target = tmp_path / "f.bin"
+    target.write_bytes(b"old")
+    rf.atomic_write(target, lambda f: f.write(b"x" * 100))
+    assert events[0] == ("fsync", 100)  # the temp file, flushed and whole, is on disk first...
+    assert events[1] == ("replace", "f.bin.tmp")  # ...then it replaces the target...
+    assert events[2][0] == "fsync" and len(events) == 3  # ...then the folder's entry
+    assert target.read_bytes() == b"x" * 100 and not list(tmp_path.glob("*.tmp"))
+
+
+def test_same_option_compares_paths_resolved(tmp_path, monkeypatch):
+    from integrations.sc_depth.runfiles import same_option
+
+    (tmp_path / "world").mkdir()
+    monkeypatch.chdir(tmp_path)
+    stored = str((tmp_path / "world").resolve())  # as config.json / last.pt keep it
+    for spelled in ("world", "./world/", f"{tmp_path}/world/../world"):
+        assert same_option("data", stored, spelled), spelled
+        assert same_option("init", spelled, stored), spelled
+    assert not same_option("data", stored, "other")
+    assert not same_option("out", stored, "world")  # not a path option: compared as stored

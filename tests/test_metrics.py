@@ -505,3 +505,47 @@ def test_from_first_pose_makes_the_first_pose_the_identity_and_keeps_the_motion(
     based = from_first_pose(poses)
     assert np.allclose(based[0], np.eye(4), atol=1e-12)
     assert np.allclose(relative_poses(based), relative_poses(poses), atol=1e-12)  # the same motion
+
+
+def _horn_rotation(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The least-squares proper rotation taking centred src to centred dst by Horn's quaternion method
+    (1987): no SVD, no reflection fix, det +1 by construction; an independent reference for umeyama."""
+    xs, xd = src - src.mean(0), dst - dst.mean(0)
+    s = xs.T @ xd  # s[a, b] = sum_i xs_a xd_b
+    (sxx, sxy, sxz), (syx, syy, syz), (szx, szy, szz) = s
+    n = np.array([[sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+                  [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+                  [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+                  [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz]])
+    w, x, y, z = np.linalg.eigh(n)[1][:, -1]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_umeyama_on_noisy_and_mirrored_points_is_the_least_squares_similarity(mirrored):
+    # Noise-free copies (the other Umeyama tests) cannot tell the Umeyama scale from sqrt(var_d / var_s),
+    # and never reach the reflection branch: a mirrored copy does (det(U) det(V) < 0).
+    gt = curvy(300, seed=11)[:, :3, 3]
+    rng = np.random.default_rng(12)
+    pred = 0.4 * gt + rng.normal(0.0, 2.0, gt.shape)
+    if mirrored:
+        pred[:, 0] *= -1.0
+    r, t, s = umeyama(pred, gt)
+    assert np.linalg.det(r) == pytest.approx(1.0) and np.allclose(r.T @ r, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(r, _horn_rotation(pred, gt), atol=1e-8)  # the optimal proper rotation
+    xs, xd = pred - pred.mean(0), gt - gt.mean(0)
+    assert s == pytest.approx(np.sum(xd * (xs @ r.T)) / np.sum(xs**2), rel=1e-10)  # optimal scale for that R
+    np.testing.assert_allclose(t, gt.mean(0) - s * r @ pred.mean(0), atol=1e-10)
+
+
+def test_scale_alignment_is_the_least_squares_scale_not_the_ratio_of_norms():
+    gt = np.tile(np.eye(4), (4, 1, 1))
+    pred = gt.copy()
+    gt[:, 2, 3] = [0.0, 1.0, 2.0, 2.0]
+    pred[:, 2, 3] = [0.0, 2.0, 2.0, 3.0]
+    aligned, s = align_trajectory(gt, pred, "scale")
+    assert s == pytest.approx((2.0 + 4.0 + 6.0) / (4.0 + 4.0 + 9.0))  # <gt, pred> / <pred, pred>
+    np.testing.assert_allclose(aligned[:, 2, 3], s * pred[:, 2, 3])
+    np.testing.assert_allclose(aligned[:, :3, :3], pred[:, :3, :3])  # rotations untouched

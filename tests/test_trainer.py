@@ -952,3 +952,41 @@ def test_unseen_reference_depth_never_reaches_the_loss(world, tmp_path):
         garbage, _ = t.compute_losses(views, Predictions([pred.depths[0], *refs], pred.valids, pred.poses,
                                                          pred.poses_inv))
     assert torch.equal(loss, garbage)
+
+
+def test_eval_resizes_depth_to_the_ground_truth_through_inverse_depth():
+    # 2 -> 4 columns, align_corners=False: source columns 0, 0.25, 0.75, 1 (clamped at the ends)
+    depth = np.array([[[1.0, 4.0]]], dtype=np.float32)
+    out = ev.to_size(depth, (1, 4))
+    w = np.array([0.0, 0.25, 0.75, 1.0])  # weight of the second column
+    expected = 1.0 / ((1 - w) / 1.0 + w / 4.0)  # disparities interpolated, then inverted
+    assert out.dtype == np.float32 and out.shape == (1, 1, 4)
+    np.testing.assert_allclose(out[0, 0], expected, rtol=1e-6)
+    assert ev.to_size(depth, (1, 2)) is depth  # already at the GT size: untouched
+
+
+def test_eval_depth_is_median_scaled_and_garg_cropped_when_asked():
+    gt = np.full((1, 40, 60), 10.0)
+    pred = 2.0 * gt  # right up to scale...
+    pred[:, :5] = 100.0  # ...but wrong in the top rows, which the Garg crop leaves out
+    cropped = ev._depth([gt], [pred], garg_crop=True)
+    assert cropped["abs_rel"] == pytest.approx(0.0, abs=1e-12) and cropped["scale"] == pytest.approx(0.5)
+    assert ev._depth([gt], [pred], garg_crop=False)["abs_rel"] > 0.1
+
+
+def test_eval_odometry_uses_the_asked_alignment_and_a_ten_frame_step(tmp_path):
+    n = 200
+    yaw = np.cumsum(np.full(n, 0.02))
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, 0, 3], gt[:, 1, 3], gt[:, 2, 3] = 20 * np.sin(yaw), 0.05 * np.arange(n), 20 * (1 - np.cos(yaw))
+    c, s = np.cos(0.6), np.sin(0.6)
+    r = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    pred = gt.copy()  # the positions of a rotated, scaled copy (orientations of gt): only 7dof undoes it
+    pred[:, :3, 3] = 0.3 * gt[:, :3, 3] @ r.T
+    seven = ev._odometry(tmp_path, "a", gt, pred, (10,), align="7dof")
+    scale = ev._odometry(tmp_path, "b", gt, pred, (10,), align="scale")
+    assert seven["ate"] == pytest.approx(0.0, abs=1e-6) and scale["ate"] > 1.0
+    dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))])
+    fits = [f for f in range(0, n, 10) if dist[f] + 10 < dist[-1]]  # devkit: first frames every 10
+    assert seven["n_segments"] == len(fits)
+    assert (tmp_path / "trajectory_a.png").is_file()

@@ -40,13 +40,21 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, int_list_arg, length_list_arg, size_arg  # noqa: E402
+from integrations.args import (  # noqa: E402
+    NETWORK_MIN_SIDE,
+    DefaultsHelpFormatter,
+    csv_arg,
+    flag_name,
+    int_list_arg,
+    length_list_arg,
+    size_arg,
+)
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, same_option  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
-from integrations.world.layout import read_sequence, read_split  # noqa: E402
+from integrations.world.layout import check_world, read_sequence, read_split  # noqa: E402
 
 METHODS = {  # key: (label, family, variant)
     "scdepth-standard": ("SC-Depth standard", "sc_depth", "standard"),
@@ -144,7 +152,7 @@ def make_jobs(a: argparse.Namespace) -> list[Job]:
                 ev = _py("integrations.sc_depth", "eval", "--data", a.data, "--checkpoint", run, "--out", run / "eval",
                          "--vo-lengths", lengths)
             else:
-                hidden = ["--hidden", a.deepvo_hidden] if a.deepvo_hidden else []
+                hidden = ["--hidden", a.deepvo_hidden] if a.deepvo_hidden is not None else []
                 train = _py("integrations.deepvo", "train", "--data", a.data, "--out", run, "--aug", variant,
                             "--width", a.deepvo_width, *hidden, "--val-every", a.deepvo_val_every,
                             "--patience", a.deepvo_patience, *_common(a, seed), *resume)
@@ -251,7 +259,9 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
 
 
 def check_test_sequences(a: argparse.Namespace) -> None:
-    """Before any training: every test sequence has ground-truth poses and fits the smallest --vo-lengths."""
+    """Before any training: the training sequences are there, and every test sequence has
+    ground-truth poses and fits the smallest --vo-lengths."""
+    check_world(a.data, a.train_sequences)
     for name in read_split(a.data, "test", required=True):
         seq = read_sequence(a.data / name)
         if seq.poses is None:
@@ -390,6 +400,20 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--scdepth-root {a.scdepth_root}: no such folder")
     if a.frames < 3:
         p.error(f"--frames must be >= 3 (a training triplet), got {a.frames}")
+    # the runs' own options, checked here: each run would fail on its own after a start-up, and
+    # "rerun to resume" would not help (and --deepvo-hidden 0 trained the default size)
+    bad = [f"--seeds {min(a.seeds)}" if min(a.seeds) < 0 else "",
+           f"--max-frames {a.max_frames}" if a.max_frames is not None and a.max_frames < 3 else "",
+           f"--deepvo-width {a.deepvo_width}" if not a.deepvo_width > 0 else "",
+           f"--deepvo-hidden {a.deepvo_hidden}" if a.deepvo_hidden is not None and a.deepvo_hidden < 1 else "",
+           f"--deepvo-val-every {a.deepvo_val_every}" if a.deepvo_val_every < 0 else "",
+           f"--deepvo-patience {a.deepvo_patience}" if a.deepvo_patience < 0 else ""]
+    if any(bad):
+        p.error("out of range: " + ", ".join(b for b in bad if b) + " (seeds >= 0, max-frames >= 3, width > 0, "
+                "hidden >= 1, val-every and patience >= 0)")
+    trains_scdepth = a.scdepth_root is None and any(METHODS[m][1] == "sc_depth" for m in a.methods)
+    if trains_scdepth and min(a.size) < NETWORK_MIN_SIDE:
+        p.error(f"--size {a.size[0]}x{a.size[1]}: SC-Depth's networks need at least {NETWORK_MIN_SIDE} on each side")
     if len(a.seeds) < 3:
         print(f"warning: {len(a.seeds)} seed(s): the table needs >= 3 for a spread", file=sys.stderr)
     try:
@@ -397,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as e:  # a damaged file of the world or of a run, named
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # the queued runs are cancelled; a rerun resumes the others
+        print("interrupted: rerun the same command to go on", file=sys.stderr)
+        return 130
 
 
 def _study(a: argparse.Namespace) -> int:

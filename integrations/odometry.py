@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .args import csv_arg
+from .args import csv_arg, repeated
 from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
 from .sc_depth.runfiles import write_json
@@ -40,6 +40,18 @@ def align_list_arg(text: str) -> tuple[str, ...]:
     if not names or bad:
         raise argparse.ArgumentTypeError(f"--align takes a comma list of {', '.join(ALIGNS)}, got {text!r}")
     return tuple(dict.fromkeys(names))
+
+
+def sequence_names(data: str | Path, sequences: list[str] | None) -> list[str]:
+    """The sequences to evaluate: the given ones, else the data's test.txt; ValueError for a name
+    given twice (its odometry would count twice in the mean)."""
+    from .world.layout import read_split
+
+    names = list(sequences or read_split(data, "test", required=True))
+    twice = repeated(names)
+    if twice:
+        raise ValueError(f"--sequences names {', '.join(twice)} more than once")
+    return names
 
 
 def sequence_metrics(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],

@@ -605,3 +605,42 @@ def test_same_option_compares_paths_resolved(tmp_path, monkeypatch):
         assert same_option("init", spelled, stored), spelled
     assert not same_option("data", stored, "other")
     assert not same_option("out", stored, "world")  # not a path option: compared as stored
+
+
+def test_a_checkpoint_cut_at_any_length_is_one_value_error(tmp_path):
+    """Cut between about 4 and 20 KB, torch.load raised an OSError (Invalid argument) that no reader
+    caught: DeepVO's and SC-Depth's eval and --resume printed a traceback."""
+    import torch
+
+    from integrations.sc_depth.runfiles import read_checkpoint
+
+    full = tmp_path / "full.pt"
+    torch.save({"depth_net": {"w": torch.randn(1000, 100)}, "step": 3}, full)
+    data = full.read_bytes()
+    for n in range(100, 30000, 257):
+        (tmp_path / "cut.pt").write_bytes(data[:n])
+        with pytest.raises(ValueError, match=r"cut\.pt: damaged or not a PyTorch checkpoint"):
+            read_checkpoint(tmp_path / "cut.pt")
+    torch.save([1, 2], tmp_path / "list.pt")
+    with pytest.raises(ValueError, match=r"list\.pt: not an SC-Depth run checkpoint \(needs depth_net; holds a list"):
+        read_checkpoint(tmp_path / "list.pt")
+
+
+def test_ctrl_c_in_a_cli_is_one_line(capsys):
+    from integrations.sc_depth.cli import user_errors_as_one_line
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    assert user_errors_as_one_line(interrupted) == 130
+    assert capsys.readouterr().err == "interrupted\n"
+
+
+def test_the_world_under_a_file_is_one_line(tmp_path, capsys):
+    from integrations.world.dataset import main as world_main
+
+    (tmp_path / "afile").write_text("x")
+    assert world_main(["--out", str(tmp_path / "afile" / "sub"), "--sequences", "1", "--frames", "3", "--size", "32x96",
+                       "--no-progress"]) == 1  # was a FileExistsError traceback
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "afile" in err and err.startswith("python -m integrations.world: error"), err

@@ -445,3 +445,15 @@ def test_training_windows_cover_every_transition_once(tiny_world):
         windows = clips.windows(length)
         assert torch.equal(torch.cat([y[0] for _, y in windows]), torch.cat(clips.labels))
         assert all(f.shape[1] == y.shape[1] + 1 for f, y in windows)
+
+
+def test_a_sequence_named_twice_is_refused(tiny_world, tmp_path, capsys):
+    """It would be trained on twice as often, or counted twice in the eval's mean (SC-Depth refuses both)."""
+    with pytest.raises(SystemExit):
+        parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "r"), "--train-sequences", "seq_00,seq_00"])
+    assert "--train-sequences names seq_00 more than once" in capsys.readouterr().err
+    from integrations.odometry import sequence_names
+
+    with pytest.raises(ValueError, match="--sequences names seq_01 more than once"):
+        sequence_names(tiny_world, ["seq_01", "seq_01"])
+    assert sequence_names(tiny_world, None) == (tiny_world / "test.txt").read_text().split()

@@ -91,7 +91,7 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
 def test_bad_worlds_and_lengths_are_one_line_before_any_training(tiny_world, tmp_path, capsys):
     ex = load_example("vo_baselines")
     world = Path(shutil.copytree(tiny_world, tmp_path / "world"))
-    argv = ["--data", str(world), "--out", str(tmp_path / "out"), "--seeds", "0", "--steps", "1", "--size", "32x96"]
+    argv = ["--data", str(world), "--out", str(tmp_path / "out"), "--seeds", "0", "--steps", "1", "--size", "64x96"]
     assert ex.main(argv + ["--vo-lengths", "1000"]) == 1  # was a traceback from score(), after all the training
     err = capsys.readouterr().err
     assert "Traceback" not in err and not (tmp_path / "out" / "runs").exists()
@@ -117,3 +117,25 @@ def test_repeated_seeds_and_methods_run_once(tmp_path, monkeypatch):
     assert study.main(["--out", str(tmp_path), "--seeds", "0,0,1,2", "--methods",
                        "scdepth-augundo,geometric,scdepth-augundo"]) == 0
     assert seen == {"seeds": (0, 1, 2), "methods": ["scdepth-augundo", "geometric"]}
+
+
+@pytest.mark.parametrize("extra,needle", [(("--seeds", "-1"), "--seeds -1"), (("--max-frames", "-3"), "--max-frames -3"),
+                                          (("--deepvo-width", "0"), "--deepvo-width 0"),
+                                          (("--deepvo-hidden", "0"), "--deepvo-hidden 0"),
+                                          (("--deepvo-patience", "-1"), "--deepvo-patience -1"),
+                                          (("--size", "32x96"), "SC-Depth's networks need at least 64")])
+def test_the_runs_options_are_checked_before_any_run(tmp_path, capsys, extra, needle):
+    """Each run failed after its start-up and the study ended with "rerun to resume", which could not
+    help; --deepvo-hidden 0 trained the default size and then refused its own folder."""
+    ex = load_example("vo_baselines")
+    with pytest.raises(SystemExit) as e:
+        ex.main(["--out", str(tmp_path / "o"), *extra])
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_training_sequence_that_is_not_there_is_refused_before_any_run(tiny_world, tmp_path, capsys):
+    ex = load_example("vo_baselines")
+    argv = ["--data", str(tiny_world), "--out", str(tmp_path / "o"), "--train-sequences", "seq_09", "--size", "64x96"]
+    assert ex.main(argv) == 1
+    assert "no scene folder seq_09" in capsys.readouterr().err and not (tmp_path / "o" / "runs").exists()

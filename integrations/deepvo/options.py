@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from ..args import csv_arg, size_arg
+from ..args import csv_arg, repeated, size_arg
 from ..sc_depth.options import option, options_parser, parse_options, range_problems, read_options_file
 from .data import AUGS
 
@@ -102,6 +102,9 @@ def check_options(opts: DeepVOOptions) -> list[str]:
         problems.append("--out is required")
     if opts.pretrained is not None and not Path(opts.pretrained).is_file():
         problems.append(f"--pretrained {opts.pretrained}: no such file")
+    twice = repeated(opts.train_sequences or [])
+    if twice:  # it would be trained on twice as often
+        problems.append(f"--train-sequences names {', '.join(twice)} more than once")
     return problems
 
 

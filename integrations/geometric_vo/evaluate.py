@@ -16,10 +16,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..args import DefaultsHelpFormatter, size_arg
-from ..odometry import align_list_arg, print_summary, write_outputs
+from ..odometry import align_list_arg, print_summary, sequence_names, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
-from ..world.layout import check_frame_size, load_image, read_sequence, read_split, resize_image, scale_intrinsics, stored_frame_size
+from ..world.layout import check_frame_size, load_image, read_sequence, resize_image, scale_intrinsics, stored_frame_size
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
 
 __all__ = ["evaluate", "main"]
@@ -36,7 +36,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("scale", "7dof"),
              settings: VOSettings = VOSettings(), size: tuple[int, int] | None = None) -> dict:
     """Run the VO over every sequence and write EVAL/; returns the metrics dict."""
-    names = sequences or read_split(data, "test", required=True)
+    names = sequence_names(data, sequences)
     trajectories, pairs, seconds = {}, {}, {}
     for name in names:
         seq = read_sequence(Path(data) / name)

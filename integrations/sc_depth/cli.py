@@ -24,14 +24,19 @@ USER_ERRORS = (FileNotFoundError, FileExistsError, NotADirectoryError, IsADirect
 def user_errors_as_one_line(work: Callable[[], object]) -> int:
     """Run ``work()``: 0, or for a user error one ``error: ...`` line on stderr and status 1.
 
-    Under torchrun each process that fails says so on one line that names its rank (written at once,
-    so that two ranks' lines do not run into each other), and a process whose collective operation
-    lost a failed peer says that instead of gloo's or NCCL's traceback.
+    Ctrl-C says ``interrupted`` on one line (status 130). Under torchrun each process that fails says
+    so on one line that names its rank (written at once, so that two ranks' lines do not run into each
+    other), and a process whose collective operation lost a failed peer says that instead of gloo's
+    or NCCL's traceback.
     """
     world = int(os.environ.get("WORLD_SIZE", "1"))
     who = f"error (rank {os.environ.get('RANK', '0')} of {world})" if world > 1 else "error"
     try:
         work()
+    except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback (a run resumes from last.pt with --resume)
+        sys.stderr.write("interrupted\n")
+        sys.stderr.flush()
+        return 130
     except USER_ERRORS as e:
         sys.stderr.write(f"{who}: {one_line(e)}\n")
         sys.stderr.flush()

@@ -75,12 +75,12 @@ def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) ->
         # on the CPU: RNG states must stay there; weights_only=False: options and RNG states are plain objects
         ckpt = torch.load(p, map_location="cpu", weights_only=False)
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, AttributeError,
-            UnicodeDecodeError, IndexError, KeyError, ImportError) as e:
+            UnicodeDecodeError, IndexError, KeyError, ImportError, OSError) as e:  # OSError: some cut-short zips
         raise ValueError(f"{p}: damaged or not a PyTorch checkpoint (truncated file?): "
                          f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
     if not isinstance(ckpt, dict) or any(k not in ckpt for k in keys):
-        have = sorted(ckpt) if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise ValueError(f"{p}: not an SC-Depth run checkpoint (needs {', '.join(keys)}; has {have})")
+        have = f"has {sorted(ckpt)}" if isinstance(ckpt, dict) else f"holds a {type(ckpt).__name__}, not a dict"
+        raise ValueError(f"{p}: not an SC-Depth run checkpoint (needs {', '.join(keys)}; {have})")
     return ckpt
 
 

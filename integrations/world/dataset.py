@@ -255,6 +255,12 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
                            progress=not args.no_progress)
     except ValueError as err:
         parser.error(str(err))  # exits with status 2
+    except (FileExistsError, NotADirectoryError, PermissionError) as err:  # --out under a file, unwritable
+        print(f"{parser.prog}: error: --out {args.out}: {err.strerror or err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # the partial world is removed (render_world's temporary folder)
+        print("interrupted", file=sys.stderr)
+        return 130
     print(f"wrote {args.sequences} sequences x {args.frames} frames to {out}")
     return 0
 

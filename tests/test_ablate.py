@@ -507,3 +507,14 @@ def test_trapped_uses_exactly_the_last_50_steps_the_mean_t_fwd_and_a_tenth(tmp_p
     # the threshold is a tenth of t_norm
     assert trapped(csv_of([(0.01, 0.00099)] * 60)) is True
     assert trapped(csv_of([(0.01, 0.00101)] * 60)) is False
+
+
+def test_a_later_call_in_the_same_process_runs_after_a_ctrl_c(done, tiny_world, tmp_path, monkeypatch):
+    """The Ctrl-C flag is the module's: left set, every later --jobs > 1 call refused to start a run."""
+    out = _copy_of(done, tmp_path)
+    (out / "runs" / "all-s0" / "eval" / "metrics.json").unlink()  # one run to do
+    seen = []
+    monkeypatch.setattr(ablate, "_subprocess", lambda *a: seen.append(ablate._INTERRUPTED.is_set()))
+    ablate.stop_children()  # as an earlier call's Ctrl-C left it
+    ablate.main(_argv(tiny_world, out, "--jobs", "2"))
+    assert seen == [False]

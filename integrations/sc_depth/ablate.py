@@ -651,6 +651,7 @@ def _run_all(jobs: list[Job], args: argparse.Namespace, rest: list[str], eval_op
 
         torch.set_num_threads(args.threads)
     todo = [j for j in jobs if j not in done]
+    _INTERRUPTED.clear()  # an earlier call's Ctrl-C (the same process: the Python API, tests)
     threads = args.threads or os.cpu_count() or 1  # --threads is None or >= 1 (checked)
     per_job = None if args.jobs == 1 else max(1, threads // args.jobs)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="ablate", unit="run", dynamic_ncols=True)

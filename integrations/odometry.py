@@ -42,6 +42,14 @@ def align_list_arg(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+def check_out(out: str | Path) -> None:
+    """Before any inference: ``out`` is a folder or can be one (FileExistsError naming it otherwise)."""
+    out = Path(out)
+    blocking = next((p for p in (out, *out.parents) if p.exists()), None)
+    if blocking is not None and not blocking.is_dir():
+        raise FileExistsError(f"--out {out}: {blocking} is a file, not a folder")
+
+
 def sequence_names(data: str | Path, sequences: list[str] | None) -> list[str]:
     """The sequences to evaluate: the given ones, else the data's test.txt; ValueError for a name
     given twice (its odometry would count twice in the mean)."""

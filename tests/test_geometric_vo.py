@@ -171,3 +171,17 @@ def test_the_forward_backward_check_drops_tracks(two_views):
     g0, g1 = to_gray(a), to_gray(b)
     p0 = detect(g0, VOSettings())
     assert len(track(g0, g1, p0, VOSettings(fb_threshold=1e-3))[0]) < len(track(g0, g1, p0, VOSettings())[0])
+
+
+def test_unscaled_alignments_and_an_out_under_a_file_are_refused_before_any_tracking(tiny_world, tmp_path, capsys,
+                                                                                     monkeypatch):
+    """--align none scored a trajectory of unit steps against metres; an --out under a file was found
+    only after every sequence had been tracked."""
+    import integrations.geometric_vo.evaluate as gev
+
+    monkeypatch.setattr(gev, "run_sequence", lambda *a, **k: pytest.fail("tracked before the check"))
+    assert cli(["eval", "--data", str(tiny_world), "--out", str(tmp_path / "e"), "--align", "none,scale"]) == 1
+    assert "--align none: the geometric VO's steps have unit length" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert cli(["eval", "--data", str(tiny_world), "--out", str(tmp_path / "afile" / "e")]) == 1
+    assert "afile is a file, not a folder" in capsys.readouterr().err

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ..args import DefaultsHelpFormatter
-from ..odometry import align_list_arg, print_summary, sequence_names, write_outputs
+from ..odometry import align_list_arg, check_out, print_summary, sequence_names, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.distributed import device_for
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
@@ -66,6 +66,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("none", "scale", "7dof"),
              device: str = "cpu", chunk: int = 32) -> dict:
     """Evaluate and write EVAL/; returns the metrics dict."""
+    check_out(out)
     dev = device_for(device, 0)
     path = find_checkpoint(checkpoint)
     net, opts = load_network(path, dev)

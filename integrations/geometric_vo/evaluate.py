@@ -16,7 +16,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..args import DefaultsHelpFormatter, size_arg
-from ..odometry import align_list_arg, print_summary, sequence_names, write_outputs
+from ..odometry import align_list_arg, check_out, print_summary, sequence_names, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
 from ..world.layout import check_frame_size, load_image, read_sequence, resize_image, scale_intrinsics, stored_frame_size
@@ -35,7 +35,13 @@ def _frames(seq, size):
 def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = None,
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("scale", "7dof"),
              settings: VOSettings = VOSettings(), size: tuple[int, int] | None = None) -> dict:
-    """Run the VO over every sequence and write EVAL/; returns the metrics dict."""
+    """Run the VO over every sequence and write EVAL/; returns the metrics dict (``aligns``: scale
+    and 7dof only, since the trajectory has unit steps)."""
+    unscaled = [a for a in aligns if a not in ("scale", "7dof")]
+    if unscaled:
+        raise ValueError(f"--align {','.join(unscaled)}: the geometric VO's steps have unit length, so only scale "
+                         "and 7dof mean something")
+    check_out(out)
     names = sequence_names(data, sequences)
     trajectories, pairs, seconds = {}, {}, {}
     for name in names:

@@ -32,9 +32,7 @@ are not trained here.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
-import io
 import math
 import os
 import statistics
@@ -50,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, length_list_text, parse_size  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
-from integrations.sc_depth.options import check_options, read_config, train_options  # noqa: E402
+from integrations.sc_depth.options import check_options, read_config, shown_option, train_options  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, same_option, write_json  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
@@ -115,13 +113,10 @@ def train_problems(plan: dict) -> list[str]:
     for job in next(iter(plan.values())):
         if job.train is None:
             continue
-        err = io.StringIO()
         try:
-            with contextlib.redirect_stderr(err):
-                opts = train_options(job.train[4:])  # after "python -m integrations.sc_depth train"
-        except SystemExit:
-            why = (err.getvalue().strip().splitlines()[-1:] or [""])[0].split("error: ", 1)[-1]
-            problems += [why] if why not in problems else []
+            opts = train_options(job.train[4:])  # after "python -m integrations.sc_depth train"
+        except ValueError as e:
+            problems += [str(e)] if str(e) not in problems else []
             continue
         opts.init = None  # the dense run it names is trained first (or, with --dense-root, checked apart)
         problems += [p for p in check_options(opts) if p not in problems]
@@ -142,11 +137,8 @@ def dense_root_problems(plan: dict) -> list[str]:
         if later is None or not config.is_file():
             continue
         have, want = read_config(config), train_options(later.train[4:]).__dict__
-        def shown(k: str, v) -> str:
-            return "x".join(map(str, v)) if k == "size" else ",".join(v) if k == "train_sequences" else str(v)
-
-        differ = [f"{flag_name(k)} {shown(k, have[k])} (the study: {shown(k, want[k])})" for k in DENSE_SETTINGS
-                  if k in have and not same_option(k, have[k], want[k])]
+        differ = [f"{flag_name(k)} {shown_option(k, have[k])} (the study: {shown_option(k, want[k])})"
+                  for k in DENSE_SETTINGS if k in have and not same_option(k, have[k], want[k])]
         if differ:
             problems.append(f"{dense.run}: " + ", ".join(differ))
     return problems

@@ -40,18 +40,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from integrations.args import (  # noqa: E402
-    NETWORK_MIN_SIDE,
-    DefaultsHelpFormatter,
-    csv_arg,
-    flag_name,
-    int_list_arg,
-    length_list_arg,
-    size_arg,
-)
+from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, int_list_arg, length_list_arg, size_arg  # noqa: E402
+from integrations.deepvo.options import check_options as deepvo_check_options  # noqa: E402
+from integrations.deepvo.options import train_options as deepvo_train_options  # noqa: E402
 from integrations.loop import clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
+from integrations.sc_depth.options import check_options as sc_check_options  # noqa: E402
+from integrations.sc_depth.options import train_options as sc_train_options  # noqa: E402
 from integrations.sc_depth.runfiles import read_json, same_option  # noqa: E402
 from integrations.sc_depth.stats import trapped, trapped_count  # noqa: E402
 from integrations.world.layout import check_world, read_sequence, read_split  # noqa: E402
@@ -160,6 +156,27 @@ def make_jobs(a: argparse.Namespace) -> list[Job]:
                          "--vo-lengths", lengths, "--align", "none,scale,7dof")
             jobs.append(Job(f"{key}-s{seed}", [train, ev], run, run / "eval"))
     return jobs
+
+
+TRAIN_OPTIONS = {"integrations.sc_depth": (sc_train_options, sc_check_options),
+                 "integrations.deepvo": (deepvo_train_options, deepvo_check_options)}
+
+
+def train_problems(jobs: list[Job]) -> list[str]:
+    """What train would refuse in the jobs' train commands (checked by each trainer's own options:
+    ranges, sizes, files), each problem once."""
+    problems: list[str] = []
+    for job in jobs:
+        cmd = job.commands[0]
+        if cmd[3] != "train":
+            continue
+        parse, check = TRAIN_OPTIONS[cmd[2]]
+        try:  # after "python -m MODULE train"
+            found = check(parse(cmd[4:]))
+        except ValueError as e:
+            found = [str(e)]
+        problems += [p for p in found if p not in problems]
+    return problems
 
 
 def run_job(job: Job, logs: Path) -> tuple[str, float, str | None]:
@@ -400,20 +417,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--scdepth-root {a.scdepth_root}: no such folder")
     if a.frames < 3:
         p.error(f"--frames must be >= 3 (a training triplet), got {a.frames}")
-    # the runs' own options, checked here: each run would fail on its own after a start-up, and
-    # "rerun to resume" would not help (and --deepvo-hidden 0 trained the default size)
-    bad = [f"--seeds {min(a.seeds)}" if min(a.seeds) < 0 else "",
-           f"--max-frames {a.max_frames}" if a.max_frames is not None and a.max_frames < 3 else "",
-           f"--deepvo-width {a.deepvo_width}" if not a.deepvo_width > 0 else "",
-           f"--deepvo-hidden {a.deepvo_hidden}" if a.deepvo_hidden is not None and a.deepvo_hidden < 1 else "",
-           f"--deepvo-val-every {a.deepvo_val_every}" if a.deepvo_val_every < 0 else "",
-           f"--deepvo-patience {a.deepvo_patience}" if a.deepvo_patience < 0 else ""]
-    if any(bad):
-        p.error("out of range: " + ", ".join(b for b in bad if b) + " (seeds >= 0, max-frames >= 3, width > 0, "
-                "hidden >= 1, val-every and patience >= 0)")
-    trains_scdepth = a.scdepth_root is None and any(METHODS[m][1] == "sc_depth" for m in a.methods)
-    if trains_scdepth and min(a.size) < NETWORK_MIN_SIDE:
-        p.error(f"--size {a.size[0]}x{a.size[1]}: SC-Depth's networks need at least {NETWORK_MIN_SIDE} on each side")
+    problems = train_problems(make_jobs(a))
+    if problems:  # each run would fail on its own after a start-up, and "rerun to resume" would not help
+        p.error("the runs' train options: " + "; ".join(problems))
     if len(a.seeds) < 3:
         print(f"warning: {len(a.seeds)} seed(s): the table needs >= 3 for a spread", file=sys.stderr)
     try:

@@ -9,7 +9,8 @@ import argparse
 import numbers
 import os
 
-__all__ = ["check_size", "parse_size", "size_arg", "network_size_arg", "NETWORK_MIN_SIDE", "csv_arg", "repeated",
+__all__ = ["check_size", "parse_size", "size_arg", "network_size_arg", "NETWORK_MIN_SIDE", "size_minimum", "csv_arg", "repeated",
+           "named_twice",
            "int_list_arg", "length_list_arg", "length_list_text", "yes_no_arg", "shown_default", "DefaultsHelpFormatter", "default_threads"]
 
 
@@ -56,6 +57,16 @@ def network_size_arg(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+# the size types' smallest side: what option tables check a config's size with, and how --help shows it
+size_arg.minimum = 32  # type: ignore[attr-defined]
+network_size_arg.minimum = NETWORK_MIN_SIDE  # type: ignore[attr-defined]
+
+
+def size_minimum(kind: object) -> int | None:
+    """The smallest side of a size ``type=`` (:func:`size_arg`, :func:`network_size_arg`); None for any other."""
+    return getattr(kind, "minimum", None)
+
+
 def default_threads(fallback: int = 2) -> int:
     """The benchmarks' ``--threads`` default: ``OMP_NUM_THREADS`` when it is set to a positive integer
     (as torch itself reads it), else ``fallback`` (this project's 2-core machines)."""
@@ -71,6 +82,13 @@ def flag_name(field: str) -> str:
 def csv_arg(text: str) -> list[str]:
     """``"a, b,,c"`` -> ``["a", "b", "c"]``."""
     return [t.strip() for t in str(text).split(",") if t.strip()]
+
+
+def named_twice(flag: str, names: list[str]) -> str | None:
+    """The problem of a ``flag`` list that names a sequence more than once (trained on twice as often,
+    or counted twice in an eval's mean), or None."""
+    twice = repeated(names)
+    return f"{flag} names {', '.join(twice)} more than once" if twice else None
 
 
 def repeated(names: list[str]) -> list[str]:
@@ -117,7 +135,7 @@ def shown_default(value: object, kind: object = None) -> str:
         return "yes" if value else "no"
     if isinstance(value, bool):
         return "on" if value else "off"
-    if isinstance(value, tuple) and len(value) == 2 and kind is size_arg:
+    if isinstance(value, tuple) and len(value) == 2 and size_minimum(kind) is not None:
         return f"{value[0]}x{value[1]}"
     if isinstance(value, (list, tuple)):
         return ",".join(map(str, value)) or "none"

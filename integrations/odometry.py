@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .args import csv_arg, repeated
+from .args import csv_arg
 from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
 from .sc_depth.runfiles import write_json
@@ -48,18 +48,6 @@ def check_out(out: str | Path) -> None:
     blocking = next((p for p in (out, *out.parents) if p.exists()), None)
     if blocking is not None and not blocking.is_dir():
         raise FileExistsError(f"--out {out}: {blocking} is a file, not a folder")
-
-
-def sequence_names(data: str | Path, sequences: list[str] | None) -> list[str]:
-    """The sequences to evaluate: the given ones, else the data's test.txt; ValueError for a name
-    given twice (its odometry would count twice in the mean)."""
-    from .world.layout import read_split
-
-    names = list(sequences or read_split(data, "test", required=True))
-    twice = repeated(names)
-    if twice:
-        raise ValueError(f"--sequences names {', '.join(twice)} more than once")
-    return names
 
 
 def sequence_metrics(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],
@@ -88,9 +76,8 @@ def write_outputs(out: str | Path, trajectories: dict[str, tuple[np.ndarray | No
         aligns: alignments, the first one the main (``"odometry"``) one.
         extra: more entries for metrics.json (the method, its settings, counts).
     """
+    check_out(out)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; name a folder for the eval's files")
     out.mkdir(parents=True, exist_ok=True)
     by_align: dict[str, dict] = {a: {} for a in aligns}
     for name, (gt, poses) in trajectories.items():

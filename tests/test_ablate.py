@@ -400,21 +400,17 @@ def test_a_run_not_yet_evaluated_that_trained_past_steps_is_refused(done, tiny_w
     assert "all-s0: steps 3 (now 1)" in err, err
 
 
-def test_threads_and_eval_sequences_are_checked_before_any_run(tiny_world, tmp_path, capsys):
-    for extra, needle in ((("--threads", "-3"), "--threads must be >= 1"), (("--threads", "0"), "--threads must be >= 1"),
-                          (("--eval-sequences", "seq_99"), "no scene folder seq_99")):
-        with pytest.raises(SystemExit):
-            ablate.main(_argv(tiny_world, tmp_path / "abl", *extra))
-        assert needle in capsys.readouterr().err
-    assert not (tmp_path / "abl").exists()
-
-
-def test_a_size_the_networks_cannot_take_is_refused_at_once(tiny_world, tmp_path, capsys):
-    argv = _argv(tiny_world, tmp_path / "abl")
-    argv[argv.index("--size") + 1] = "32x96"  # a multiple of 32, under the decoder's 64
+@pytest.mark.parametrize("extra,needle", [(("--threads", "-3"), "--threads must be >= 1"),
+                                          (("--threads", "0"), "--threads must be >= 1"),
+                                          (("--eval-sequences", "seq_99"), "no scene folder seq_99"),
+                                          (("--size", "32x96"), "size must be at least 64 on each side")])
+def test_bad_runner_and_train_options_are_refused_before_any_run(tiny_world, tmp_path, capsys, extra, needle):
+    """--threads -3 was a traceback and 0 the default; an unknown eval sequence failed every run after
+    its training; a 32x96 size (a multiple of 32, under the decoder's 64) failed at the first forward."""
+    out = tmp_path / "abl"
     with pytest.raises(SystemExit):
-        ablate.main(argv)
-    assert "size must be at least 64 on each side" in capsys.readouterr().err
+        ablate.main(_argv(tiny_world, out, *extra))  # a later --size replaces _argv's
+    assert needle in capsys.readouterr().err and not out.exists()
 
 
 def test_collect_names_the_folder_of_a_metric_that_is_not_a_number(done, tmp_path):
@@ -446,7 +442,7 @@ def test_ctrl_c_stops_the_runs_at_once_and_a_rerun_goes_on(tiny_world, tmp_path,
     assert not list(out.glob("runs/*/result.json"))
 
 
-def test_ctrl_c_with_parallel_jobs_stops_their_processes(tmp_path):
+def test_ctrl_c_with_parallel_jobs_stops_their_processes(tmp_path, monkeypatch):
     """--jobs 2: the running trainings are stopped and no queued one starts (they all ran before)."""
     import threading
     import time
@@ -472,21 +468,28 @@ def test_ctrl_c_with_parallel_jobs_stops_their_processes(tmp_path):
 
     folder = tmp_path / "run"
     folder.mkdir()
-    real = ablate.subprocess.Popen
-    ablate.subprocess.Popen = popen
+    monkeypatch.setattr(ablate.subprocess, "Popen", popen)
+    errors = []
+
+    def run():
+        try:
+            ablate._subprocess(folder, [], [], 1)
+        except RuntimeError as e:
+            errors.append(e)
+
     try:
-        t = threading.Thread(target=lambda: pytest.raises(RuntimeError, ablate._subprocess, folder, [], [], 1))
+        t = threading.Thread(target=run)
         t.start()
         while not started:
             time.sleep(0.01)
         ablate.stop_children()
         t.join(5)
         assert not t.is_alive() and started[0].stopped.is_set()
+        assert len(errors) == 1 and "exited with -15" in str(errors[0])  # the stopped train's exit status
         with pytest.raises(RuntimeError, match="interrupted"):  # nothing starts after a Ctrl-C
             ablate._subprocess(folder, [], [], 1)
         assert len(started) == 1
     finally:
-        ablate.subprocess.Popen = real
         ablate._INTERRUPTED.clear()
 
 

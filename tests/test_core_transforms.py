@@ -217,9 +217,9 @@ def test_gamma_on_black_pixels_keeps_the_gradient_finite() -> None:
     assert torch.equal(out["image"].detach(), pipe({"image": x}, generator=0)[0]["image"])
     out["image"].square().sum().backward()
     assert bool(torch.isfinite(t.grad).all()) and bool((t.grad[:, :, :2] == 0).all())
-    lit = x.clone()[:, :, 2:].requires_grad_(True)  # the lit pixels' gradient is x ** g's, unchanged
-    Gamma((0.8, 0.8), p=1.0).apply(lit, {"gamma": torch.tensor([0.8, 0.8], dtype=torch.float64)}).sum().backward()
-    assert torch.allclose(lit.grad, 0.8 * x[:, :, 2:] ** -0.2)
+    alone = x.clone().requires_grad_(True)  # Gamma alone: the lit pixels' gradient is x ** g's, unchanged
+    Gamma((0.8, 0.8), p=1.0).apply(alone, {"gamma": torch.tensor([0.8, 0.8], dtype=torch.float64)}).sum().backward()
+    assert torch.allclose(alone.grad[:, :, 2:], 0.8 * x[:, :, 2:] ** -0.2) and bool((alone.grad[:, :, :2] == 0).all())
 
 
 # torchvision's definitions on float images, written out (torchvision itself does not install here)

@@ -452,8 +452,8 @@ def test_a_sequence_named_twice_is_refused(tiny_world, tmp_path, capsys):
     with pytest.raises(SystemExit):
         parse_train(["--data", str(tiny_world), "--out", str(tmp_path / "r"), "--train-sequences", "seq_00,seq_00"])
     assert "--train-sequences names seq_00 more than once" in capsys.readouterr().err
-    from integrations.odometry import sequence_names
+    from integrations.world.layout import eval_sequences
 
     with pytest.raises(ValueError, match="--sequences names seq_01 more than once"):
-        sequence_names(tiny_world, ["seq_01", "seq_01"])
-    assert sequence_names(tiny_world, None) == (tiny_world / "test.txt").read_text().split()
+        eval_sequences(tiny_world, ["seq_01", "seq_01"])
+    assert eval_sequences(tiny_world, None) == (tiny_world / "test.txt").read_text().split()

@@ -5,6 +5,7 @@ import csv
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -175,6 +176,7 @@ def test_augundo_without_ref_augmentation_augments_only_the_target():
     v = make_views("augundo", s, pipe, torch.Generator().manual_seed(0), augment_refs=False)
     assert torch.equal(v.depth_in.tgt, s.tgt.flip(-1))
     assert all(a is r for a, r in zip(v.depth_in.refs, s.refs))  # references go in as they are
+    assert v.pose_in is s and v.loss is s and v.augmented_frames == 1  # the pose net and the loss: the originals
     depths = [[f[:, :1] + 1] for f in (v.depth_in.tgt, *v.depth_in.refs)]
     undone, valid = v.undo(depths)
     assert torch.equal(undone[0][0], s.tgt[:, :1] + 1) and bool(valid[0].all())
@@ -334,12 +336,13 @@ def test_bad_scene_gets_an_error_naming_the_file(world, tmp_path, capsys, case, 
     assert needle in err and "s0" in err
 
 
-def test_resume_refuses_changed_options(world, tmp_path, capsys):
+@pytest.mark.parametrize("change", [dict(batch_size=1), dict(aug="augundo"), dict(seed=1), dict(augment_refs=True)])
+def test_resume_refuses_changed_options(world, tmp_path, change):
     run = tmp_path / "r"
-    train(opts(world, run, steps=1))
+    train(opts(world, run, steps=1, aug="standard"))
     config = (run / "config.json").read_text()
-    with pytest.raises(ValueError, match="batch_size"):
-        train(opts(world, run, steps=2, batch_size=1, resume=True))
+    with pytest.raises(ValueError, match=rf"differ from the run's \(.*\): {next(iter(change))}$"):
+        train(opts(world, run, steps=2, resume=True, **{"aug": "standard", **change}))
     assert (run / "config.json").read_text() == config  # a resumed run keeps its config
 
 
@@ -596,6 +599,8 @@ def test_every_option_shows_its_default_in_help(command, capsys):
     assert not missing, missing
     assert "(required) (default" not in " ".join(text.split())  # a required option has no default to show
     assert "default: (" not in " ".join(text.split()) and "default: [" not in " ".join(text.split())  # lists: a,b
+    sizes = re.findall(r"HxW [^(]*\(default: ([^)]*)\)", " ".join(text.split()))
+    assert all(re.fullmatch(r"\d+x\d+|the run's training size", d) for d in sizes), sizes  # was 128,416
 
 
 def test_python_m_integrations_world_renders(tmp_path):
@@ -836,7 +841,7 @@ def test_a_config_with_a_huge_integer_is_named(tmp_path, capsys):
 def _off_centre_snippet(b: int = 8) -> Snippet:
     """A snippet whose principal point is NOT the image centre: with cx = (W-1)/2, cx' = W-1-cx is cx,
     so a flip bug in the loss K's cx is invisible."""
-    s = Snippet.from_batch(make_batch(b, SIZE), torch.device("cpu"))
+    s = _snippet(b)
     k = s.K.clone()
     k[:, 0, 2] += 7.0
     k[:, 1, 2] -= 3.0
@@ -878,13 +883,6 @@ def test_naive_flip_gives_the_mirrored_world_k():
     torch.testing.assert_close(v.loss.K[:, 1:], s.K[:, 1:])
 
 
-def test_augundo_without_ref_augmentation_keeps_pose_and_loss_original():
-    s = Snippet.from_batch(make_batch(2, SIZE), torch.device("cpu"))
-    v = make_views("augundo", s, augundo.Pipeline([augundo.HorizontalFlip(p=1.0)]),
-                   torch.Generator().manual_seed(0), augment_refs=False)
-    assert v.pose_in is s and v.loss is s and v.augmented_frames == 1
-
-
 class _Disp(torch.nn.Module):
     """Disparity = first channel + 1 (commutes with a flip): undone depth = 1 / (tgt + 1) exactly."""
 
@@ -922,14 +920,6 @@ def test_train_step_hands_augment_refs_to_the_views(world, tmp_path, monkeypatch
     t = Trainer(opts(world, tmp_path / "r", aug="augundo", augment_refs=True, steps=1))
     t.train_step(next(t.batches()))
     assert seen[0].augmented_frames == 3 and seen[0].record.batch_size == 3 * 2
-
-
-@pytest.mark.parametrize("change", [dict(aug="augundo"), dict(seed=1), dict(augment_refs=True)])
-def test_resume_refuses_a_changed_augmentation(world, tmp_path, change):
-    run = tmp_path / "r"
-    train(opts(world, run, steps=1, aug="standard"))
-    with pytest.raises(ValueError, match=next(iter(change))):
-        train(opts(world, run, steps=2, resume=True, **{"aug": "standard", **change}))
 
 
 def test_unseen_reference_depth_never_reaches_the_loss(world, tmp_path):

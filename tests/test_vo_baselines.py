@@ -119,14 +119,16 @@ def test_repeated_seeds_and_methods_run_once(tmp_path, monkeypatch):
     assert seen == {"seeds": (0, 1, 2), "methods": ["scdepth-augundo", "geometric"]}
 
 
-@pytest.mark.parametrize("extra,needle", [(("--seeds", "-1"), "--seeds -1"), (("--max-frames", "-3"), "--max-frames -3"),
-                                          (("--deepvo-width", "0"), "--deepvo-width 0"),
-                                          (("--deepvo-hidden", "0"), "--deepvo-hidden 0"),
-                                          (("--deepvo-patience", "-1"), "--deepvo-patience -1"),
-                                          (("--size", "32x96"), "SC-Depth's networks need at least 64")])
+@pytest.mark.parametrize("extra,needle", [(("--seeds", "-1"), "--seed must be >= 0, got -1"),
+                                          (("--max-frames", "-3"), "--max-frames must be >= 3, got -3"),
+                                          (("--deepvo-width", "0"), "--width must be > 0.0, got 0.0"),
+                                          (("--deepvo-hidden", "0"), "--hidden must be >= 1, got 0"),
+                                          (("--deepvo-patience", "-1"), "--patience must be >= 0, got -1"),
+                                          (("--size", "32x96"), "size must be at least 64 on each side")])
 def test_the_runs_options_are_checked_before_any_run(tmp_path, capsys, extra, needle):
     """Each run failed after its start-up and the study ended with "rerun to resume", which could not
-    help; --deepvo-hidden 0 trained the default size and then refused its own folder."""
+    help; --deepvo-hidden 0 trained the default size and then refused its own folder. The planned
+    train commands are checked by each trainer's own options."""
     ex = load_example("vo_baselines")
     with pytest.raises(SystemExit) as e:
         ex.main(["--out", str(tmp_path / "o"), *extra])

@@ -19,12 +19,12 @@ import numpy as np
 import torch
 
 from ..args import DefaultsHelpFormatter
-from ..odometry import align_list_arg, check_out, print_summary, sequence_names, write_outputs
+from ..odometry import align_list_arg, check_out, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.distributed import device_for
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
 from ..sc_depth.runfiles import first_line, load_weights, read_checkpoint
-from ..world.layout import read_sequence
+from ..world.layout import eval_sequences, read_sequence
 from .data import load_frames, vectors_to_poses
 from .model import DeepVO
 
@@ -71,7 +71,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     path = find_checkpoint(checkpoint)
     net, opts = load_network(path, dev)
     size = tuple(opts["size"])
-    names = sequence_names(data, sequences)
+    names = eval_sequences(data, sequences)
     trajectories = {}
     for name in names:
         seq = read_sequence(Path(data) / name)

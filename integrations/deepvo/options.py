@@ -12,8 +12,8 @@ import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from ..args import csv_arg, repeated, size_arg
-from ..sc_depth.options import option, options_parser, parse_options, range_problems, read_options_file
+from ..args import csv_arg, named_twice, size_arg
+from ..sc_depth.options import option, options_parser, parse_options, quiet_options, range_problems, read_options_file
 from .data import AUGS
 
 __all__ = ["DeepVOOptions", "build_parser", "parse_train", "check_options", "resumable_options", "read_config",
@@ -102,12 +102,16 @@ def check_options(opts: DeepVOOptions) -> list[str]:
         problems.append("--out is required")
     if opts.pretrained is not None and not Path(opts.pretrained).is_file():
         problems.append(f"--pretrained {opts.pretrained}: no such file")
-    twice = repeated(opts.train_sequences or [])
-    if twice:  # it would be trained on twice as often
-        problems.append(f"--train-sequences names {', '.join(twice)} more than once")
+    problems += [p for p in [named_twice("--train-sequences", opts.train_sequences or [])] if p]
     return problems
 
 
 def parse_train(argv: list[str]) -> DeepVOOptions:
     """Parse and validate; argparse exits with status 2 and a message naming the flag on bad input."""
     return parse_options(DeepVOOptions, argv, build_parser, read_config, check_options)
+
+
+def train_options(argv: list[str]) -> DeepVOOptions:
+    """``argv`` parsed by train's parser, no checks beyond argparse's; a bad flag is a ValueError
+    (:func:`~integrations.sc_depth.options.quiet_options`), for code that builds train command lines."""
+    return quiet_options(DeepVOOptions, build_parser(), argv)

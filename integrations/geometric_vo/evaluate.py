@@ -16,10 +16,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..args import DefaultsHelpFormatter, size_arg
-from ..odometry import align_list_arg, check_out, print_summary, sequence_names, write_outputs
+from ..odometry import align_list_arg, check_out, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
-from ..world.layout import check_frame_size, load_image, read_sequence, resize_image, scale_intrinsics, stored_frame_size
+from ..world.layout import check_frame_size, eval_sequences, load_image, read_sequence, resize_image, scale_intrinsics, stored_frame_size
 from .vo import FEATURES, VOSettings, run_sequence, status_counts
 
 __all__ = ["evaluate", "main"]
@@ -42,7 +42,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
         raise ValueError(f"--align {','.join(unscaled)}: the geometric VO's steps have unit length, so only scale "
                          "and 7dof mean something")
     check_out(out)
-    names = sequence_names(data, sequences)
+    names = eval_sequences(data, sequences)
     trajectories, pairs, seconds = {}, {}, {}
     for name in names:
         seq = read_sequence(Path(data) / name)

@@ -498,9 +498,6 @@ def _check_train_opts(rest: list[str], data: str):
     """The pass-through train flags as the runs will get them; the runner's own (and ``--config``,
     which could set them) are refused, abbreviations too; the rest must be valid train options
     (ranges and files checked here, before any run starts; each run checks them again as it parses)."""
-    import contextlib
-    import io
-
     from .options import check_options, train_options
 
     for flag in rest:
@@ -508,13 +505,10 @@ def _check_train_opts(rest: list[str], data: str):
         if name in OWN_FLAGS or name == "--config":
             what = "could set the runner's own options" if name == "--config" else "set by the runner for each run"
             raise ValueError(f"{name}: {what}; not a pass-through train option")
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):  # "--see 3" must not become --seed 3 for every run
-            opts = train_options(["--data", data, "--out", "x", *rest], allow_abbrev=False)
-    except SystemExit:
-        why = (err.getvalue().strip().splitlines()[-1:] or [""])[0].split("error: ", 1)[-1]
-        raise ValueError(f"unknown or bad train option(s): {why} (write flags in full; see train --help)") from None
+    try:  # "--see 3" must not become --seed 3 for every run
+        opts = train_options(["--data", data, "--out", "x", *rest], allow_abbrev=False)
+    except ValueError as e:
+        raise ValueError(f"unknown or bad train option(s): {e} (write flags in full; see train --help)") from None
     problems = check_options(opts)
     if problems:
         raise ValueError("pass-through train options: " + "; ".join(problems))

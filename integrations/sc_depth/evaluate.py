@@ -26,8 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import NETWORK_MIN_SIDE, DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, network_size_arg, repeated
-from ..world.layout import FrameDataset, read_split
+from ..args import NETWORK_MIN_SIDE, DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, network_size_arg
+from ..world.layout import FrameDataset, eval_sequences
 from . import plots
 from .cli import USER_ERRORS
 from .distributed import device_for
@@ -135,10 +135,7 @@ def eval_protocol(data: str | Path, sequences: list[str] | None, vo_lengths, ali
     """What an evaluation with these options records in ``metrics.json``'s ``protocol`` (the sequences:
     the given ones, else the names in test.txt), but for the input size, which :func:`evaluate` adds
     as ``"size": [H, W]`` once it knows it; the ablation runner compares finished runs with it."""
-    names = list(sequences or read_split(data, "test", required=True))
-    twice = repeated(names)
-    if twice:  # its depth would count twice and its odometry once
-        raise ValueError(f"--sequences names {', '.join(twice)} more than once")
+    names = eval_sequences(data, sequences)
     return {"align": align, "garg_crop": bool(garg_crop), "vo_lengths": [int(n) for n in vo_lengths],
             "sequences": names}
 

@@ -8,6 +8,8 @@ fields, so a flag, its default and its check are written once. ``--config FILE``
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 import sys
@@ -17,7 +19,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from ..args import NETWORK_MIN_SIDE, check_size, csv_arg, flag_name, network_size_arg, repeated, shown_default, size_arg, yes_no_arg
+from ..args import check_size, csv_arg, flag_name, named_twice, network_size_arg, shown_default, size_arg, size_minimum, yes_no_arg
 from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
@@ -192,9 +194,10 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
     for key, value in data.items():
         if not _fits(value, hints[key]):
             raise ValueError(f"{p}: option {key!r} must be {_describe(hints[key])}, got {json.dumps(value)}")
-        if meta[key].get("type") in (size_arg, network_size_arg) and value is not None:  # JSON lists: the tuple
+        minimum = size_minimum(meta[key].get("type"))
+        if minimum is not None and value is not None:  # JSON has lists: the field's tuple
             try:
-                check_size(value, NETWORK_MIN_SIDE if meta[key]["type"] is network_size_arg else 32)
+                check_size(value, minimum)
             except ValueError as e:
                 raise ValueError(f"{p}: option {key!r}: {e}") from None
             data[key] = tuple(value)
@@ -340,12 +343,31 @@ def build_parser(defaults: dict | None = None) -> argparse.ArgumentParser:
                           types={"max_frames": int})
 
 
+def shown_option(key: str, value: Any) -> str:
+    """A train option's value as a user types its flag (``128x416``, ``a,b``, ``on``), as ``--help`` shows it."""
+    kind = next(f.metadata.get("type") for f in fields(TrainOptions) if f.name == key)
+    return shown_default(tuple(value) if isinstance(value, list) and size_minimum(kind) else value, kind)
+
+
 def train_options(argv: list[str], allow_abbrev: bool = True) -> TrainOptions:
-    """``argv`` parsed by train's parser (no ``--config`` defaults, no checks beyond argparse's);
-    ``allow_abbrev=False`` refuses abbreviated flags (``--see 3`` is then not ``--seed 3``)."""
+    """``argv`` parsed by train's parser (no ``--config`` defaults, no checks beyond argparse's), for
+    code that builds train command lines; a bad flag is a ValueError with argparse's message (no
+    usage printed, no exit). ``allow_abbrev=False`` refuses abbreviated flags (``--see 3`` is then
+    not ``--seed 3``)."""
     parser = build_parser()
     parser.allow_abbrev = allow_abbrev
-    return options_from_flags(TrainOptions, parser, argv)
+    return quiet_options(TrainOptions, parser, argv)
+
+
+def quiet_options(cls: type, parser: argparse.ArgumentParser, argv: list[str]) -> Any:
+    """:func:`options_from_flags`, with a bad flag as a ValueError holding argparse's message instead
+    of the usage on stderr and an exit (for code that checks the command lines it builds)."""
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return options_from_flags(cls, parser, argv)
+    except SystemExit:
+        raise ValueError((err.getvalue().strip().splitlines()[-1:] or [""])[0].split("error: ", 1)[-1]) from None
 
 
 def check_options(opts: TrainOptions) -> list[str]:
@@ -361,9 +383,7 @@ def check_options(opts: TrainOptions) -> list[str]:
     if opts.train_sequences is not None:
         if not opts.train_sequences:
             problems.append("--train-sequences names no sequence")
-        twice = repeated(opts.train_sequences)
-        if twice:  # it would be trained on twice as often
-            problems.append(f"--train-sequences names {', '.join(twice)} more than once")
+        problems += [p for p in [named_twice("--train-sequences", opts.train_sequences)] if p]
     if opts.pretrained is not None and opts.num_layers != 18 and opts.pose_pretrained is None:
         problems.append("--pretrained with --num-layers 50: the pose net is a ResNet18 (as released) and needs "
                         "ImageNet ResNet18 weights too; pass --pose-pretrained PATH")

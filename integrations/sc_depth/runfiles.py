@@ -74,6 +74,8 @@ def read_checkpoint(path: str | Path, keys: tuple[str, ...] = ("depth_net",)) ->
     try:
         # on the CPU: RNG states must stay there; weights_only=False: options and RNG states are plain objects
         ckpt = torch.load(p, map_location="cpu", weights_only=False)
+    except PermissionError:  # an OSError, but not damage: its own message names the file
+        raise
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError, AttributeError,
             UnicodeDecodeError, IndexError, KeyError, ImportError, OSError) as e:  # OSError: some cut-short zips
         raise ValueError(f"{p}: damaged or not a PyTorch checkpoint (truncated file?): "

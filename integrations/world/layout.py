@@ -32,7 +32,8 @@ from torch.utils.data import Dataset
 
 from .. import args
 
-__all__ = ["IMAGE_SUFFIXES", "check_size", "check_world", "read_split", "Sequence", "read_sequence", "load_image", "load_depth",
+__all__ = ["IMAGE_SUFFIXES", "check_size", "check_world", "read_split", "eval_sequences",
+           "Sequence", "read_sequence", "load_image", "load_depth",
            "scale_intrinsics", "resize_image", "image_tensor", "depth_tensor", "TripletDataset", "FrameDataset", "validation_frames",
            "stored_frame_size", "check_frame_size"]
 
@@ -96,6 +97,16 @@ def check_world(root: str | Path, sequences: list[str] | None = None) -> None:
     if missing:
         raise FileNotFoundError(f"--data {root}: no scene folder {', '.join(missing)} (named in its split files "
                                 "or on the command line)")
+
+
+def eval_sequences(root: str | Path, sequences: list[str] | None) -> list[str]:
+    """The sequences an eval scores: the given ones, else ``root``'s test.txt; ValueError for a name
+    given twice (its depth and odometry would count twice in the means)."""
+    names = list(sequences or read_split(root, "test", required=True))
+    problem = args.named_twice("--sequences", names)
+    if problem:
+        raise ValueError(problem)
+    return names
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, length_list_text, parse_size  # noqa: E402
+from integrations.loop import check_out  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.options import check_options, read_config, shown_option, train_options  # noqa: E402
 from integrations.sc_depth.pruning import admm_interval  # noqa: E402
@@ -403,6 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --jobs and --threads must be >= 1, got {a.jobs} and {a.threads}", file=sys.stderr)
         return 2
     try:  # every run would fail on a wrong --data, one by one
+        check_out(a.out)
         check_world(a.data, csv_arg(a.train_sequences))
     except USER_ERRORS as e:
         print(f"error: {e}", file=sys.stderr)

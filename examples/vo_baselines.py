@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 from integrations.args import DefaultsHelpFormatter, csv_arg, flag_name, int_list_arg, length_list_arg, size_arg  # noqa: E402
 from integrations.deepvo.options import check_options as deepvo_check_options  # noqa: E402
 from integrations.deepvo.options import train_options as deepvo_train_options  # noqa: E402
-from integrations.loop import clear_unresumable  # noqa: E402
+from integrations.loop import check_out, clear_unresumable  # noqa: E402
 from integrations.sc_depth.cli import USER_ERRORS  # noqa: E402
 from integrations.sc_depth.metrics import align_trajectory, odometry_metrics, read_kitti_poses  # noqa: E402
 from integrations.sc_depth.options import check_options as sc_check_options  # noqa: E402
@@ -134,7 +134,8 @@ def make_jobs(a: argparse.Namespace) -> list[Job]:
         if family == "geometric_vo":
             ev = a.out / "runs" / "geometric" / "eval"
             jobs.append(Job(key, [_py("integrations.geometric_vo", "eval", "--data", a.data, "--out", ev,
-                                      "--vo-lengths", lengths, "--align", "scale,7dof")], None, ev))
+                                      "--vo-lengths", lengths, "--align", "scale,7dof",
+                                      "--size", f"{a.size[0]}x{a.size[1]}")], None, ev))  # the learned methods' frames
             continue
         for seed in a.seeds:
             if family == "sc_depth" and a.scdepth_root is not None:
@@ -259,8 +260,8 @@ def config_diff(a: argparse.Namespace, config: Path, seed: int, key: str | None 
 
 def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
     """Runs already in OUT must have this study's settings (a finished one would be skipped, not retrained);
-    the geometric VO's finished eval must be of this ``--data`` (an eval from before its metrics.json
-    recorded the folder is not checked)."""
+    the geometric VO's finished eval must be of this ``--data`` and ``--size`` (an eval from before its
+    metrics.json recorded them is not checked)."""
     errors = []
     for job in jobs:
         if job.run is not None:
@@ -269,9 +270,13 @@ def check_own_runs(a: argparse.Namespace, jobs: list[Job]) -> list[str]:
             if diff:
                 errors.append(f"{job.run} was trained with other settings ({diff}); choose another --out")
         elif job.eval_dir is not None and (job.eval_dir / "metrics.json").is_file():
-            recorded = read_json(job.eval_dir / "metrics.json").get("data")
+            metrics = read_json(job.eval_dir / "metrics.json")
+            recorded, size = metrics.get("data"), metrics.get("size")
             if recorded is not None and not same_option("data", recorded, str(a.data)):
                 errors.append(f"{job.eval_dir} was evaluated on another --data ({recorded}); choose another --out")
+            elif size is not None and size != list(a.size):  # "stored": from before the study passed --size
+                errors.append(f"{job.eval_dir} was evaluated at another size ({size}, not --size "
+                              f"{a.size[0]}x{a.size[1]}); choose another --out")
     return errors
 
 
@@ -403,6 +408,10 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
     a.out = a.out.resolve()
+    try:
+        check_out(a.out)
+    except FileExistsError as e:
+        p.error(str(e))
     a.data_given = a.data is not None
     a.data = (a.data or a.out / "world").resolve()
     a.table = a.table or a.out / "table.md"

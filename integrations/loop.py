@@ -20,7 +20,38 @@ from pathlib import Path
 
 from .sc_depth.runfiles import CsvLog, read_checkpoint
 
-__all__ = ["TrainLoop", "generator_seed"]
+__all__ = ["TrainLoop", "generator_seed", "check_out", "make_run_folder"]
+
+
+def check_out(out: str | Path, file: bool = False) -> None:
+    """``out`` is a folder or can be one (with ``file``: its folder is, or can be): FileExistsError
+    naming the file in the way otherwise (the folder itself or one above it), before any work."""
+    out = Path(out)
+    blocking = next((p for p in (out.parents if file else (out, *out.parents)) if p.exists()), None)
+    if blocking is not None and not blocking.is_dir():
+        raise FileExistsError(f"--out {out}: {blocking} is a file, not a folder")
+
+
+def make_run_folder(data: str | Path, out: str | Path, resume: bool) -> bool:
+    """A trainer's start: check ``--data`` and ``--out``, create RUN/.
+
+    Returns:
+        True when the run is new (the caller writes its config.json), False on ``--resume``.
+
+    Raises:
+        FileNotFoundError: no ``data`` folder, or ``--resume`` without ``out/last.pt``.
+        FileExistsError: ``out`` (or a folder above it) is a file, or a new run's ``out`` already holds one.
+    """
+    data, out = Path(data), Path(out)
+    if not data.is_dir():
+        raise FileNotFoundError(f"--data {data}: no such folder")
+    check_out(out)
+    if resume and not (out / "last.pt").exists():
+        raise FileNotFoundError(f"--resume: {out / 'last.pt'} does not exist")
+    if not resume and out.exists() and any(out.glob("*.pt")):
+        raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return not resume
 
 
 def generator_seed(seed: int, stream: int) -> int:

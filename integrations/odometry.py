@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .args import csv_arg
+from .loop import check_out
 from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
 from .sc_depth.runfiles import write_json
@@ -40,14 +41,6 @@ def align_list_arg(text: str) -> tuple[str, ...]:
     if not names or bad:
         raise argparse.ArgumentTypeError(f"--align takes a comma list of {', '.join(ALIGNS)}, got {text!r}")
     return tuple(dict.fromkeys(names))
-
-
-def check_out(out: str | Path) -> None:
-    """Before any inference: ``out`` is a folder or can be one (FileExistsError naming it otherwise)."""
-    out = Path(out)
-    blocking = next((p for p in (out, *out.parents) if p.exists()), None)
-    if blocking is not None and not blocking.is_dir():
-        raise FileExistsError(f"--out {out}: {blocking} is a file, not a folder")
 
 
 def sequence_metrics(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],

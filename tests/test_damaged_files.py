@@ -644,3 +644,37 @@ def test_the_world_under_a_file_is_one_line(tmp_path, capsys):
                        "--no-progress"]) == 1  # was a FileExistsError traceback
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "afile" in err and err.startswith("python -m integrations.world: error"), err
+
+
+def _status(call) -> int:
+    """A CLI's exit status, whether it returns it or exits through argparse."""
+    try:
+        return call()
+    except SystemExit as e:
+        return e.code
+
+
+@pytest.mark.parametrize("command", ["train", "deepvo", "ablate", "prune_study", "vo_baselines", "eval", "export"])
+def test_an_out_in_or_under_a_file_is_one_line_naming_it(command, run, tiny_world, tmp_path, capsys):
+    """Each of these met the file only at its mkdir and printed '[Errno 17] File exists' (or 20,
+    'Not a directory', from ablate after its first run's training)."""
+    from conftest import load_example
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = str(afile if command in ("train", "deepvo", "eval") else afile / "sub")
+    data = ["--data", str(tiny_world)]
+    calls = {
+        "train": lambda: cli(["train", *data, "--out", out, *TRAIN]),
+        "deepvo": lambda: __import__("integrations.deepvo.__main__", fromlist=["main"]).main(
+            ["train", *data, "--out", out, "--steps", "1"]),
+        "ablate": lambda: cli(["ablate", *data, "--out", out, "--steps", "1", "--size", SIZE]),
+        "prune_study": lambda: load_example("prune_study").main([*data, "--out", out]),
+        "vo_baselines": lambda: load_example("vo_baselines").main([*data, "--out", out, "--steps", "1"]),
+        "eval": lambda: cli(["eval", *data, "--checkpoint", str(run), "--out", out]),
+        "export": lambda: cli(["export", "--checkpoint", str(run), "--out", str(afile / "x.pt")]),
+    }
+    assert _status(calls[command]) in (1, 2)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert f"{afile} is a file, not a folder" in err[-1] and "Errno" not in err[-1], err
+    assert not any("Traceback" in line for line in err)

@@ -34,7 +34,8 @@ def test_every_learned_method_gets_the_same_frames_steps_batch_and_seeds(tmp_pat
     assert sorted(j.name for j in jobs) == sorted([f"{m}-s{s}" for m in ex.METHODS if m != "geometric"
                                                    for s in (0, 1, 2)] + ["geometric"])
     for job in jobs:
-        if job.name == "geometric":
+        if job.name == "geometric":  # tracks the learned methods' frames (it tracked the stored size)
+            assert job.commands[0][job.commands[0].index("--size") + 1] == "64x224"
             continue
         train = job.commands[0]
         flags = dict(zip(train, train[1:]))  # each flag to the word after it
@@ -83,6 +84,8 @@ def test_table_picture_and_resume_with_scdepth_runs_from_a_root(tiny_world, tmp_
     err = capsys.readouterr().err
     assert "deepvo-none-s0 was trained with other settings ({'data': " in err
     assert "geometric/eval was evaluated on another --data" in err
+    assert ex.main([*argv, "--size", "64x96"]) == 1  # and the geometric VO's eval at another size
+    assert "geometric/eval was evaluated at another size ([32, 96], not --size 64x96)" in capsys.readouterr().err
     shutil.rmtree(root / "all-s1")
     assert ex.main(argv) == 1
     assert "all-s1/eval/metrics.json does not exist" in capsys.readouterr().err

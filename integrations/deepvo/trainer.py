@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from ..loop import TrainLoop, generator_seed
+from ..loop import TrainLoop, generator_seed, make_run_folder
 from ..sc_depth.distributed import device_for
 from ..sc_depth.runfiles import (
     atomic_write,
@@ -71,17 +71,9 @@ def deepvo_loss(pred: Tensor, target: Tensor, kappa: float = 100.0) -> tuple[Ten
 
 
 def prepare_run(opts: DeepVOOptions) -> None:
-    """Check the data, create RUN/ and write config.json (a resumed run keeps its config)."""
-    data, out = Path(opts.data), Path(opts.out)
-    if not data.is_dir():
-        raise FileNotFoundError(f"--data {data}: no such folder")
-    if opts.resume and not (out / "last.pt").exists():
-        raise FileNotFoundError(f"--resume: {out / 'last.pt'} does not exist")
-    if not opts.resume and out.exists() and any(out.glob("*.pt")):
-        raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    if not opts.resume:
-        opts.save(out / "config.json")
+    """Check the data and --out, create RUN/ and write config.json (a resumed run keeps its config)."""
+    if make_run_folder(opts.data, opts.out, opts.resume):
+        opts.save(Path(opts.out) / "config.json")
 
 
 def make_optimizer(opts: DeepVOOptions, params) -> torch.optim.Optimizer:

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..args import csv_arg, length_list_text
-from ..loop import clear_unresumable
+from ..loop import check_out, clear_unresumable
 from ..world.layout import check_world
 from .cli import USER_ERRORS
 from .runfiles import last_step, read_json, write_json
@@ -558,10 +558,11 @@ def main(argv: list[str]) -> int:
         if args.threads is not None and args.threads < 1:
             raise ValueError(f"--threads must be >= 1 (or left out: os.cpu_count()), got {args.threads}")
         sweep = parse_sweep(args.sweep)
+        check_out(args.out)
         train = _check_train_opts(rest, args.data)
         # each run would fail on a wrong --data or sequence name, one by one, after its training
         check_world(args.data, [*(train.train_sequences or []), *csv_arg(args.eval_sequences or "")])
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
         parser.error(str(e))
     eval_opts = ["--vo-lengths", args.vo_lengths, "--align", args.align, "--device", train.device]  # eval where they train
     if args.eval_sequences:

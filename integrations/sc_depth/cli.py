@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from ..loop import make_run_folder
 from .options import TrainOptions, parse_train
 
 __all__ = ["prepare_run", "main", "USER_ERRORS", "user_errors_as_one_line"]
@@ -64,18 +65,9 @@ def one_line(e: BaseException) -> str:
 
 
 def prepare_run(opts: TrainOptions) -> None:
-    """Check the data, create RUN/ and write config.json (rank 0; a resumed run keeps its config)."""
-    data = Path(opts.data)
-    if not data.is_dir():
-        raise FileNotFoundError(f"--data {data}: no such folder")
-    out = Path(opts.out)
-    if opts.resume and not (out / "last.pt").exists():
-        raise FileNotFoundError(f"--resume: {out / 'last.pt'} does not exist")
-    if not opts.resume and out.exists() and any(out.glob("*.pt")):
-        raise FileExistsError(f"--out {out} already holds a run; pass --resume to continue it or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    if int(os.environ.get("RANK", "0")) == 0 and not opts.resume:
-        opts.save(out / "config.json")
+    """Check the data and --out, create RUN/ and write config.json (rank 0; a resumed run keeps its config)."""
+    if make_run_folder(opts.data, opts.out, opts.resume) and int(os.environ.get("RANK", "0")) == 0:
+        opts.save(Path(opts.out) / "config.json")
 
 
 def main(argv: list[str]) -> int:

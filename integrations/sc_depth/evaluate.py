@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from ..args import NETWORK_MIN_SIDE, DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, network_size_arg
+from ..loop import check_out
 from ..world.layout import FrameDataset, eval_sequences
 from . import plots
 from .cli import USER_ERRORS
@@ -147,6 +148,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     """Evaluate and write EVAL/; returns the metrics dict (``align``: see the module doc)."""
     if align not in ALIGNS:
         raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
+    check_out(out)  # before the networks load and the sequences run
     dev = device_for(device, 0)
     ckpt_path = find_checkpoint(checkpoint)
     depth_net, pose_net, opts = load_networks(ckpt_path, dev)

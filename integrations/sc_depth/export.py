@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from ..args import DefaultsHelpFormatter
+from ..loop import check_out
 from .cli import user_errors_as_one_line
 from .model.networks import DispResNet, PoseResNet
 from .pruning.admm import layer_tensors
@@ -39,11 +40,13 @@ def export(checkpoint: str | Path, out: str | Path, shrink_filters: bool = False
         ValueError: naming the file, when it is damaged, not a run's checkpoint (an export file
             itself: export from the run), or, with ``shrink_filters``, not filter-pruned; or when
             ``out`` is a folder or the checkpoint itself.
+        FileExistsError: a file stands where ``out``'s folder would be.
     """
     path = _checkpoint_path(checkpoint)
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"--out {out} is a folder; name the file to write")
+    check_out(out, file=True)
     if out.resolve() == path.resolve():  # the export would replace the run's checkpoint, which --resume needs
         raise ValueError(f"--out {out} is the checkpoint it exports ({path}); name another file")
     ckpt = read_checkpoint(path, ("depth_net", "pose_net"))

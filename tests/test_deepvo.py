@@ -457,3 +457,12 @@ def test_a_sequence_named_twice_is_refused(tiny_world, tmp_path, capsys):
     with pytest.raises(ValueError, match="--sequences names seq_01 more than once"):
         eval_sequences(tiny_world, ["seq_01", "seq_01"])
     assert eval_sequences(tiny_world, None) == (tiny_world / "test.txt").read_text().split()
+
+
+def test_a_max_length_beyond_the_longest_sequence_is_said(tiny_world, tmp_path, capsys):
+    """The draw caps a clip at the longest training sequence; the cap was silent."""
+    o = opts(tiny_world, tmp_path / "r", max_length=500, max_frames=8)
+    DeepVOTrainer(o)
+    assert "note: --max-length 500 is more than the longest training sequence's 8 frames" in capsys.readouterr().err
+    DeepVOTrainer(opts(tiny_world, tmp_path / "r2", max_length=6, max_frames=8))
+    assert "--max-length" not in capsys.readouterr().err

@@ -101,6 +101,10 @@ class DeepVOTrainer(TrainLoop):
                                                                     opts.max_frames)
         self.val = val if clips is not None else (validation_clips(opts.data, opts.size, opts.val_frames)
                                                   if opts.val_every else None)
+        longest = max(f.shape[0] for f in self.clips.frames)
+        if opts.max_length > longest:  # the draw caps L there (data.Clips.draw)
+            print(f"note: --max-length {opts.max_length} is more than the longest training sequence's {longest} "
+                  f"frames; clips are at most {longest} frames long", file=sys.stderr)
         torch.manual_seed(opts.seed)  # initialisation and dropout
         self.net = DeepVO(opts.size, opts.width, opts.hidden_size, opts.dropout, self.clips.mean_rgb(),
                          self.clips.mean_pose()).to(self.device)

@@ -373,8 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sparsity", type=float, default=0.556)
     p.add_argument("--rho", type=float, default=1e-2)
     p.add_argument("--admm-every", type=int, default=0, metavar="N",
-                   help="Z/U update every N ADMM steps (train's --admm-every; 0: --admm-steps // 8). docs/pruning.md: "
-                        "at --lr 1e-4 the gap falls only with about 90 or more steps between updates")
+                   help="Z/U update every N ADMM steps (train's --admm-every; 0: --admm-steps // 8, at least 1). "
+                        "docs/pruning.md: at --lr 1e-4 the gap falls for irregular and pattern pruning with 50 "
+                        "steps between updates, not with 10, and not for filter pruning")
     p.add_argument("--val-every", type=int, default=100, help="validation of the dense runs trained here")
     p.add_argument("--val-frames", type=int, default=32)
     p.add_argument("--checkpoint-every", type=int, default=40, help="last.pt of every run trained here every N steps")

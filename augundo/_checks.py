@@ -17,11 +17,16 @@ def image_slack(dtype: torch.dtype) -> float:
     return max(IMAGE_SLACK, float(torch.finfo(dtype).eps))
 
 
+FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)  # the dtypes torch computes in
+
+
 def _tensor(name: str, x: object) -> torch.Tensor:
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating-point tensor, got {x.dtype}")
+    if x.dtype not in FLOATS:  # float8: a storage format, with no min/max or warps in torch
+        raise TypeError(f"{name} must be float16, bfloat16, float32 or float64, got {x.dtype}")
     if x.is_meta:
         raise ValueError(f"{name} is on the meta device, which holds no values to augment")
     return x
@@ -86,13 +91,27 @@ def check_batch(batch: object) -> tuple[dict, tuple[int, int, int]]:
                 raise ValueError(f"{key} is on {d.device} but image is on {image.device}")
             _finite_range(key, d, 0.0, None)
     if "intrinsics" in batch:
-        k = _tensor("intrinsics", batch["intrinsics"])
-        if k.shape != (b, 3, 3):
-            raise ValueError(f"intrinsics must be (B,3,3) = {(b, 3, 3)} to match image, got {tuple(k.shape)}")
-        _finite_range("intrinsics", k, None, None)
+        check_intrinsics(batch["intrinsics"], b)
     if image is not batch["image"]:
         batch = {**batch, "image": image}
     return dict(batch) if not isinstance(batch, dict) else batch, (b, h, w)
+
+
+def check_intrinsics(k: object, b: int | None, name: str = "intrinsics") -> torch.Tensor:
+    """(B,3,3) float camera matrices, finite, with the last row ``(0, 0, k22 != 0)`` that every
+    affine augmentation keeps (a transposed K or one of zeros is refused, not warped into garbage).
+    ``b`` None: any batch size."""
+    k = _tensor(name, k)
+    if k.ndim != 3 or k.shape[1:] != (3, 3) or (b is not None and k.shape[0] != b):
+        want = "(B,3,3)" if b is None else f"(B,3,3) = {(b, 3, 3)}"
+        raise ValueError(f"{name} must be {want}, got {tuple(k.shape)}")
+    _finite_range(name, k, None, None)
+    last = k.detach()[:, 2].to("cpu", torch.float64)
+    bad = ((last[:, 0] != 0) | (last[:, 1] != 0) | (last[:, 2] == 0)).nonzero().flatten().tolist()
+    if bad:
+        raise ValueError(f"{name} of sample {bad[0]} has the last row {last[bad[0]].tolist()}; a camera matrix "
+                         "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] has (0, 0, non-zero) there (a transposed K?)")
+    return k
 
 
 def check_extra(batch: Mapping, extra: Mapping[str, str], b: int, size: tuple[int, int]) -> None:

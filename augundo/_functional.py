@@ -17,10 +17,31 @@ OpenCV / KITTI intrinsics put pixel centres at integer coordinates, ``x_cv = x -
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+
+_AUTOCAST_DEVICES = ("cpu", "cuda", "xpu", "mps")
+
+
+def no_autocast(fn):
+    """``fn`` with autocast off on every device where it is on: under ``torch.autocast`` (mixed
+    precision, e.g. Lightning's ``precision="bf16-mixed"``) matrix products and means would run in
+    bfloat16/float16, so K' came back rounded to bfloat16 and a colour op met tensors of two dtypes.
+    The library computes in its inputs' dtypes (float32 for float16/bfloat16), as without autocast."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        on = [d for d in _AUTOCAST_DEVICES if torch.is_autocast_enabled(d)]
+        if not on:
+            return fn(*args, **kwargs)
+        with contextlib.ExitStack() as stack:
+            for d in on:
+                stack.enter_context(torch.autocast(d, enabled=False))
+            return fn(*args, **kwargs)
+    return wrapper
 
 # The luma weights of torchvision's rgb_to_grayscale (0.2989, not ITU-R 601's 0.299: torchvision's
 # adjust_contrast and adjust_saturation, which the released AugUndo code calls, use these).
@@ -73,10 +94,17 @@ def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Te
         intrinsics: (B,3,3) original intrinsics, pixel centres at integer coordinates.
 
     Returns:
-        (B,3,3) new tensor, same dtype and device as ``intrinsics``. A flip gives
+        (B,3,3) new tensor, same dtype and device as ``intrinsics`` (float16 and bfloat16 K are
+        computed in float32 and rounded once, as images are). A flip gives
         ``fx' = -fx, cx' = W - 1 - cx``; a rotation gives a K that is not upper-triangular.
     """
-    return _opencv(matrix).to(intrinsics.dtype).to(intrinsics.device) @ intrinsics  # on K's device, no sync
+    k = _compute(intrinsics)
+    return (_opencv(matrix).to(k.dtype).to(k.device) @ k).to(intrinsics.dtype)  # on K's device, no sync
+
+
+def _compute(x: torch.Tensor) -> torch.Tensor:
+    """``x`` in the dtype to compute in: float32 for float16/bfloat16 (one rounding at the end)."""
+    return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
 
 
 def _opencv(matrix: torch.Tensor) -> torch.Tensor:
@@ -102,13 +130,13 @@ def intrinsics_after_camera_zoom(matrix: torch.Tensor, zoom: torch.Tensor, intri
     Returns:
         (B,3,3) new tensor, dtype and device of ``intrinsics``.
     """
-    k = intrinsics
+    k = _compute(intrinsics)
     inv_s = (1.0 / zoom).to(k.dtype).to(k.device)[:, None]  # (B,1)
     centre = k[:, :2, 2] / k[:, 2, 2:3]  # (B,2) principal point, OpenCV pixels
     z_inv = torch.eye(3, dtype=k.dtype, device=k.device).repeat(k.shape[0], 1, 1)
     z_inv[:, :2, :2] = z_inv[:, :2, :2] * inv_s[:, :, None]
     z_inv[:, :2, 2] = (1 - inv_s) * centre
-    return _opencv(matrix).to(k.dtype).to(k.device) @ z_inv @ k
+    return (_opencv(matrix).to(k.dtype).to(k.device) @ z_inv @ k).to(intrinsics.dtype)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import torch
 
 from . import _functional as Fn
+from ._checks import check_intrinsics
 
 __all__ = ["about_centre", "hflip", "identity", "intrinsics_after", "rotation", "scaling", "to_normalised",
            "translation", "vflip"]
@@ -41,6 +42,14 @@ def _per_sample(name: str, x: torch.Tensor, dtype: torch.dtype = torch.float64) 
     if t.ndim != 1 or t.shape[0] == 0:
         raise ValueError(f"{name} must be a (B,) tensor with one value per sample, got shape {tuple(t.shape)}")
     return t
+
+
+def _size(size: object) -> tuple[int, int]:
+    """``(H, W)``, two positive integers (a TypeError naming the argument otherwise)."""
+    if (not isinstance(size, (tuple, list, torch.Size)) or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in size)):
+        raise TypeError(f"size must be (H, W), two positive integers, got {size!r}")
+    return int(size[0]), int(size[1])
 
 
 def identity(batch: int) -> torch.Tensor:
@@ -61,20 +70,20 @@ def about_centre(linear: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     m = _cpu(linear)
     if m.ndim != 3 or m.shape[1:] != (2, 2) or m.shape[0] == 0:
         raise ValueError(f"linear must be a (B,2,2) tensor, got shape {tuple(m.shape)}")
-    return Fn.about_centre(m, size)
+    return Fn.about_centre(m, _size(size))
 
 
 def scaling(scale: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Zoom by ``scale`` (B,) about the image centre (> 1 zooms in); the output keeps the size."""
     s = _per_sample("scale", scale)
-    return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=torch.float64), size)
+    return Fn.about_centre(s[:, None, None] * torch.eye(2, dtype=torch.float64), _size(size))
 
 
 def rotation(degrees: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Rotate by ``degrees`` (B,) about the image centre, counter-clockwise as displayed."""
     a = torch.deg2rad(_per_sample("degrees", degrees))
     c, s = torch.cos(a), torch.sin(a)
-    return Fn.about_centre(torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2), size)
+    return Fn.about_centre(torch.stack([torch.stack([c, s], -1), torch.stack([-s, c], -1)], -2), _size(size))
 
 
 def _flip(applied: torch.Tensor, extent: int, axis: int) -> torch.Tensor:
@@ -97,13 +106,26 @@ def vflip(applied: torch.Tensor, height: int) -> torch.Tensor:
 
 def to_normalised(matrix: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``N A N^-1``: the map in ``grid_sample`` coordinates (align_corners=False), resolution-free."""
-    return Fn.normalise_matrix(_cpu(matrix), size)
+    return Fn.normalise_matrix(_cpu(matrix), _size(size))
 
 
+@Fn.no_autocast
 def intrinsics_after(matrix: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
     """OpenCV-convention intrinsics of the image seen through ``matrix``: ``T(-1/2) A T(1/2) K``.
 
-    Returns a new (B,3,3) tensor with ``intrinsics``' dtype and device. A flip gives
-    ``fx' = -fx, cx' = W - 1 - cx``; a rotation gives a K that is not upper-triangular.
+    Args:
+        matrix: (B,3,3) original -> augmented continuous pixel map (one per sample of ``intrinsics``).
+        intrinsics: (B,3,3) float, finite, last row ``(0, 0, non-zero)``.
+
+    Returns a new (B,3,3) tensor with ``intrinsics``' dtype and device (float16 and bfloat16 are
+    computed in float32 and rounded once). A flip gives ``fx' = -fx, cx' = W - 1 - cx``; a
+    rotation gives a K that is not upper-triangular.
     """
-    return Fn.intrinsics_after(matrix, intrinsics)
+    k = check_intrinsics(intrinsics, None)
+    m = _cpu(matrix)
+    if m.ndim != 3 or m.shape[1:] != (3, 3) or m.shape[0] != k.shape[0]:
+        raise ValueError(f"matrix must be (B,3,3) with B = {k.shape[0]}, one per sample of intrinsics, "
+                         f"got {tuple(m.shape)}")
+    if not bool(torch.isfinite(m).all()):
+        raise ValueError("matrix contains NaN or inf")
+    return Fn.intrinsics_after(m, k)

@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import torch
 
 from ._checks import check_batch, check_extra
-from ._functional import Points, tracked
+from ._functional import Points, no_autocast, tracked
 from .record import COLLISIONS, KINDS, PADDINGS, OpRecord, Record
 from .transforms import (
     GeometricTransform,
@@ -118,8 +118,17 @@ class Pipeline:
         self.sparse_collisions = sparse_collisions
 
     def __repr__(self) -> str:
+        """Every transform and every option that is not its default, so that it rebuilds this pipeline."""
         inner = ",\n  ".join(repr(t) for t in self.transforms)
-        return f"Pipeline([\n  {inner}\n], image_padding={self.image_padding!r})"
+        body = f"[\n  {inner}\n]" if self.transforms else "[]"
+        options = [f"image_padding={self.image_padding!r}"]
+        if self.scale_depth:
+            options.append("scale_depth=True")
+        if self.extra:
+            options.append(f"extra={self.extra!r}")
+        if self.sparse_collisions != "neighbour":
+            options.append(f"sparse_collisions={self.sparse_collisions!r}")
+        return f"Pipeline({body}, {', '.join(options)})"
 
     def __len__(self) -> int:
         return len(self.transforms)
@@ -136,6 +145,7 @@ class Pipeline:
 
     # ------------------------------------------------------------------ public API
 
+    @no_autocast
     def __call__(
         self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | int | None = None
     ) -> tuple[dict[str, torch.Tensor], Record]:
@@ -157,6 +167,7 @@ class Pipeline:
         params = [t.sample(b, g) for t in self.transforms]
         return self._apply(batch, params, (h, w))
 
+    @no_autocast
     def replay(self, batch: Mapping[str, torch.Tensor], record: Record) -> dict[str, torch.Tensor]:
         """Apply exactly what ``record`` says to ``batch`` (bit for bit on the same device). The
         geometry is the record's matrix, so a record of :func:`apply_matrix` (no ops) replays on an
@@ -245,6 +256,7 @@ def _move(
     return out
 
 
+@no_autocast
 def apply_matrix(
     batch: Mapping[str, torch.Tensor],
     matrix: torch.Tensor,

@@ -26,6 +26,7 @@ Each preset below stands beside the sentence it comes from. Choices the text lea
 """
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterable
 
 from .pipeline import Pipeline
@@ -102,6 +103,7 @@ def preset(name: str, disable: Iterable[str] = (), **pipeline_options) -> Pipeli
         disable: paper codes to leave out (BRI CON SAT HUE FLP TRN ROT RZD RZU RMP RMI, and
             GAM NOI), as a list or a comma/space separated string. ``"FLP"`` removes both flips;
             ``"RZD"`` keeps only the zoom-in side of a resize range, ``"RZU"`` only the zoom-out side.
+            A known code the preset does not have disables nothing, with a warning.
         **pipeline_options: passed to :class:`Pipeline` (``image_padding``, ``scale_depth``,
             ``extra``, ``sparse_collisions``).
 
@@ -125,5 +127,10 @@ def preset(name: str, disable: Iterable[str] = (), **pipeline_options) -> Pipeli
     unknown = off - CODES
     if unknown:
         raise ValueError(f"unknown augmentation code(s) {sorted(unknown)} in disable; known codes: {sorted(CODES)}")
-    kept = (t.without(off) for t in PRESETS[name]())
+    transforms = PRESETS[name]()
+    absent = sorted(off - {c for t in transforms for c in t.codes})
+    if absent:  # allowed (one disable list for several presets), but never silent
+        warnings.warn(f"preset {name!r} has no {', '.join(absent)}: nothing disabled for it "
+                      f"(its codes: {', '.join(dict.fromkeys(c for t in transforms for c in t.codes))})", stacklevel=2)
+    kept = (t.without(off) for t in transforms)
     return Pipeline([t for t in kept if t is not None], **pipeline_options)

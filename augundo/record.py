@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from . import _functional as Fn
-from ._checks import check_values
-from .transforms import TRANSFORMS, GeometricTransform, is_flag, is_integer
+from ._checks import check_intrinsics, check_values
+from .transforms import TRANSFORMS, GeometricTransform, is_flag, is_integer, transform_class
 
 KINDS = ("image", "depth", "label", "sparse")
 _EXACT_IN_FLOAT32 = (torch.bool, torch.uint8, torch.int8, torch.int16, torch.uint16)
@@ -114,7 +114,7 @@ def compose(ops: tuple[OpRecord, ...], batch: int, size: tuple[int, int]) -> tor
     """``A = A_n ... A_1`` (B,3,3) float64 of the geometric ops among ``ops``."""
     matrix = Fn.eye(batch)
     for op in ops:
-        cls = TRANSFORMS[op.name]
+        cls = transform_class(op.name)
         if issubclass(cls, GeometricTransform):
             matrix = cls.matrix(op._params, size) @ matrix  # noqa: SLF001 - read only
     return matrix
@@ -216,6 +216,7 @@ class Record:
 
     # ------------------------------------------------------------------ undo
 
+    @Fn.no_autocast
     def undo(
         self, pred: torch.Tensor, scale_depth: bool | None = None, mode: str = "bilinear"
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -278,6 +279,7 @@ class Record:
 
     # ------------------------------------------------------------------ the same geometry on other tensors
 
+    @Fn.no_autocast
     def apply(self, tensor: torch.Tensor, kind: str) -> torch.Tensor:
         """Apply this record's geometry (not its colour or occlusion ops) to another tensor.
 
@@ -336,7 +338,8 @@ class Record:
         s = torch.diag(torch.tensor([w / self.size[1], h / self.size[0], 1.0], dtype=torch.float64))
         return s @ self._matrix @ torch.linalg.inv(s)
 
-    def intrinsics(self, intrinsics: torch.Tensor) -> torch.Tensor:
+    @Fn.no_autocast
+    def intrinsics(self, intrinsics: torch.Tensor, size: tuple[int, int] | None = None) -> torch.Tensor:
         """The intrinsics of the augmented view (OpenCV convention), as a new tensor.
 
         ``K' = T(-1/2) A T(1/2) K``. Under ``scale_depth`` the zoom is the camera's motion, not
@@ -347,15 +350,27 @@ class Record:
         one about the principal point stays in ``K'``, as a principal-point change).
 
         Args:
-            intrinsics: (B,3,3) float, pixel centres at integer coordinates.
+            intrinsics: (B,3,3) float, pixel centres at integer coordinates, finite, last row
+                ``(0, 0, non-zero)``.
+            size: (h, w) of the image ``intrinsics`` describe, when not the record's (H, W), e.g.
+                the K of a decoder scale; it must cover the same view, as for :meth:`undo`
+                (each axis is mapped by its own ratio, as the undo maps it).
         """
-        if not isinstance(intrinsics, torch.Tensor) or not intrinsics.is_floating_point():
-            raise TypeError("intrinsics must be a floating-point (B,3,3) torch.Tensor")
-        if intrinsics.shape != (self.batch_size, 3, 3):
-            raise ValueError(f"intrinsics must be (B,3,3) = {(self.batch_size, 3, 3)}, got {tuple(intrinsics.shape)}")
+        k = check_intrinsics(intrinsics, self.batch_size)
+        if size is None:
+            matrix = self._matrix
+        else:
+            if (not isinstance(size, (tuple, list)) or len(size) != 2
+                    or not all(is_integer(v) and v >= 1 for v in size)):
+                raise ValueError(f"size must be (h, w), two positive integers, got {size!r}")
+            if not size_matches(int(size[0]), int(size[1]), *self.size):
+                raise ValueError(f"size {size[0]}x{size[1]} does not cover the augmented view "
+                                 f"({self.size[0]}x{self.size[1]}): it must be proportional, or each side within 1 "
+                                 "of H/k and W/k for one integer factor k")
+            matrix = self._pixel_matrix(size)
         if not self.options["scale_depth"]:
-            return Fn.intrinsics_after(self._matrix, intrinsics)
-        return Fn.intrinsics_after_camera_zoom(self._matrix, self.zoom, intrinsics)
+            return Fn.intrinsics_after(matrix, k)
+        return Fn.intrinsics_after_camera_zoom(matrix, self.zoom, k)
 
     # ------------------------------------------------------------------ serialisation
 
@@ -407,9 +422,11 @@ class Record:
         for i, op in enumerate(self.ops):
             if not isinstance(op, OpRecord):
                 raise TypeError(f"record op {i} must be an OpRecord, got {type(op).__name__}")
-            cls = TRANSFORMS.get(op.name)
+            cls = transform_class(op.name) if isinstance(op.name, str) else None
             if cls is None:
-                raise ValueError(f"record op {i} ({op.name!r}) is not an augundo transform; known: {sorted(TRANSFORMS)}")
+                raise ValueError(f"record op {i} ({op.name!r}) is not a known transform: augundo's are "
+                                 f"{sorted(TRANSFORMS)}, and a transform of your own must be defined before its "
+                                 "records are read")
             if op.code not in cls.record_codes():
                 raise ValueError(f"record op {i} ({op.name}) has the code {op.code!r}; {op.name} records "
                                  f"{' or '.join(map(repr, cls.record_codes()))}")
@@ -449,4 +466,8 @@ class Record:
             return NotImplemented
         return self.to_dict() == other.to_dict()
 
-    __hash__ = None  # type: ignore[assignment]
+
+# dataclass(frozen=True) writes a field-wise __hash__ over one set in the class body, and that one
+# failed inside, on the ops ("unhashable type: 'OpRecord'"). A record compares by value (its
+# to_dict), so it is unhashable, as its ops are.
+Record.__hash__ = None  # type: ignore[assignment]

@@ -91,8 +91,26 @@ def device_generator(seed: torch.Tensor, device: torch.device) -> torch.Generato
     return torch.Generator(device=device).manual_seed(int(seed.item()))
 
 
+_OWN: dict[str, type] = {}  # transforms defined outside augundo, by class name (records name their ops so)
+
+
 class Transform:
-    """Base: a code, a probability ``p`` drawn per sample, and a uniform parameter range."""
+    """Base: a code, a probability ``p`` drawn per sample, and a uniform parameter range.
+
+    A subclass defined outside augundo is registered by its class name when it is defined, so
+    that its records copy, pickle and come back from :meth:`Record.from_dict` like augundo's own
+    (the process that reads them must have defined the class, as for pickle). Its name must not
+    be one of augundo's transforms' names; a later class of the same name replaces an earlier one.
+    """
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.__module__.split(".")[0] == "augundo":
+            return
+        if cls.__name__ in TRANSFORMS:
+            raise TypeError(f"a transform of your own cannot be named {cls.__name__}, as augundo's is: records name "
+                            f"their transforms by class name; give {cls.__module__}.{cls.__qualname__} another name")
+        _OWN[cls.__name__] = cls
 
     code: ClassVar[str] = ""
     param: ClassVar[str] = "value"  # name of the sampled value in the params dict
@@ -562,6 +580,11 @@ class ResizeUp(Resize):
 
     def __init__(self, scale: tuple[float, float] = (1.0, 1.2), p: float = 0.5) -> None:
         super().__init__(scale, p)
+
+
+def transform_class(name: str) -> type[Transform] | None:
+    """The transform a record's op names: augundo's own, or one defined outside it (None if unknown)."""
+    return TRANSFORMS.get(name) or _OWN.get(name)
 
 
 TRANSFORMS: dict[str, type[Transform]] = {

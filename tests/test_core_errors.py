@@ -441,3 +441,43 @@ def test_each_transform_repr_rebuilds_it() -> None:
         again = eval(repr(t), vars(augundo))
         assert type(again) is type(t) and repr(again) == repr(t)
     assert repr(Rotate((-20.0, 20.0))) == "Rotate(degrees=(-20.0, 20.0), p=0.5)"
+
+
+# ---------------------------------------------------------------- from a review that used the API
+
+
+@pytest.mark.parametrize("how", ["transposed", "zeros"])
+def test_intrinsics_without_a_camera_last_row_are_refused_on_every_path(how) -> None:
+    """Only finiteness was checked: a transposed K came back as garbage (fx' = 7.6e5), silently."""
+    k = batch()["intrinsics"]
+    bad = k.transpose(1, 2).contiguous() if how == "transposed" else torch.zeros_like(k)
+    pipe = augundo.Pipeline([HorizontalFlip(p=1.0)])
+    raises_naming("last row", pipe, batch(intrinsics=bad), generator=0)
+    _, record = pipe(batch(), generator=0)
+    raises_naming("last row", record.intrinsics, bad)
+    raises_naming("last row", augundo.geometry.intrinsics_after, record.matrix, bad)
+    raises_naming("NaN", record.intrinsics, torch.full_like(k, float("nan")))  # was returned as NaNs
+
+
+def test_geometry_helpers_check_their_inputs() -> None:
+    g = augundo.geometry
+    m = g.rotation(torch.tensor([10.0, -5.0]), (H, W))
+    k = batch()["intrinsics"]
+    raises_naming("floating", g.intrinsics_after, m, k.long())  # was truncated to int64: [[0, 0, -23], ...]
+    raises_naming("B = 2", g.intrinsics_after, m[:1], k)  # (1,3,3) was broadcast against both
+    raises_naming("B = 3", g.intrinsics_after, m, torch.cat([k, k[:1]]))  # a deep RuntimeError
+    raises_naming("(B,3,3)", g.intrinsics_after, m, torch.eye(4).repeat(2, 1, 1))
+    for make in (g.scaling, g.rotation, g.about_centre):
+        arg = torch.eye(2, dtype=torch.float64)[None] if make is g.about_centre else torch.tensor([2.0])
+        raises_naming("size", make, arg, 8)  # "cannot unpack non-iterable int object"
+    raises_naming("size", g.to_normalised, m, (H, 0))
+
+
+@pytest.mark.parametrize("key", ["image", "sparse_depth", "intrinsics"])
+def test_float8_tensors_are_refused_by_name(key) -> None:
+    """float8 passed the floating-point check and failed deep in aminmax."""
+    dtype = getattr(torch, "float8_e4m3fn", None)
+    if dtype is None:
+        pytest.skip("no float8 in this torch")
+    d = batch()
+    raises_naming(key, augundo.Pipeline([HorizontalFlip(p=1.0)]), {**d, key: d[key].to(dtype)}, generator=0)

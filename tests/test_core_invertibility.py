@@ -105,7 +105,8 @@ def build(case: str, geometric_only: bool = False) -> tuple[augundo.Pipeline, in
     if case in GEOMETRIC_CASES:
         return augundo.Pipeline(GEOMETRIC_CASES[case]()), 7
     name, seed = case.rsplit("-s", 1)
-    disable = COLOUR_AND_OCCLUSION if geometric_only else ()
+    have = set(augundo.preset(name).codes)
+    disable = [c for c in COLOUR_AND_OCCLUSION if c in have] if geometric_only else ()
     return augundo.preset(name, disable=disable), int(seed)
 
 

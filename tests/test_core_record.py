@@ -543,3 +543,71 @@ def test_an_extra_sparse_key_with_several_channels_is_refused_by_name_before_any
 def test_a_range_outside_the_domain_names_the_domain(make, message) -> None:
     with pytest.raises(ValueError, match=message):
         make()
+
+
+# ---------------------------------------------------------------- from a review that used the API
+
+
+class ReviewRotate(augundo.Rotate):
+    """A transform of the user's own (a subclass of one of augundo's)."""
+
+
+def test_records_of_a_transform_of_ones_own_copy_pickle_and_serialise() -> None:
+    """They raised "record op 0 ('MyRotate') is not an augundo transform" in deepcopy, pickle,
+    torch.save and from_dict, so they could not come back from a DataLoader worker."""
+    import copy
+    import io
+    import pickle
+
+    pipe = augundo.Pipeline([ReviewRotate(p=1.0), HorizontalFlip(p=0.5)])
+    batch = make_batch()
+    out, record = pipe(batch, generator=3)
+    assert copy.deepcopy(record) == record and pickle.loads(pickle.dumps(record)) == record
+    buf = io.BytesIO()
+    torch.save(record, buf)
+    buf.seek(0)
+    assert torch.load(buf, weights_only=False) == record
+    back = augundo.Record.from_dict(json.loads(json.dumps(record.to_dict())))
+    assert back == record and torch.equal(pipe.replay(batch, back)["image"], out["image"])
+    with pytest.raises(TypeError, match="cannot be named Rotate"):  # records name their transforms by class name
+        type("Rotate", (augundo.Rotate,), {"__module__": "users_module"})
+    d = record.to_dict()
+    d["ops"][0]["name"] = "NobodysRotate"
+    with pytest.raises(ValueError, match="'NobodysRotate'.*must be defined before its records are read"):
+        augundo.Record.from_dict(d)
+
+
+def test_intrinsics_of_another_scale_map_by_its_ratio() -> None:
+    """record.intrinsics took any K as the record's size: a 32x112 map's K came back with cx 167.25
+    where the flipped K of that map has 111 - 1 - 55.75 = 55.25."""
+    _, record = augundo.Pipeline([HorizontalFlip(p=1.0)])({"image": torch.rand(2, 3, 64, 224)}, generator=0)
+    half = torch.tensor([[[360.0, 0, 55.75], [0, 360.0, 15.75], [0, 0, 1]]]).repeat(2, 1, 1)
+    assert float(record.intrinsics(half, size=(32, 112))[0, 0, 2]) == 112 - 1 - 55.75
+    _, record = augundo.Pipeline([Rotate(p=1.0), Resize(p=1.0), Translate(p=1.0)])(
+        {"image": torch.rand(2, 3, 64, 224)}, generator=5)
+    full = torch.tensor([[[180.0, 0, 111.5], [0, 170.0, 31.5], [0, 0, 1]]], dtype=torch.float64).repeat(2, 1, 1)
+    s = torch.diag(torch.tensor([0.5, 0.5, 1.0], dtype=torch.float64))  # continuous pixels, full -> half
+    shift = torch.eye(3, dtype=torch.float64)
+    shift[:2, 2] = 0.5  # OpenCV pixels (centres at integers) -> continuous
+    to_half = torch.linalg.inv(shift) @ s @ shift  # a K of the full map -> the same camera's K at 32x112
+    got = record.intrinsics(to_half @ full, size=(32, 112))
+    assert torch.allclose(got, to_half @ record.intrinsics(full), atol=1e-10)  # scaling commutes with the view
+    with pytest.raises(ValueError, match="does not cover the augmented view"):
+        record.intrinsics(full, size=(32, 100))
+
+
+def test_a_pipelines_repr_shows_the_options_that_change_its_output() -> None:
+    """scale_depth, extra and sparse_collisions were left out: two pipelines of other outputs printed alike."""
+    from augundo import Pipeline  # noqa: F401 - eval below names it
+
+    pipe = augundo.Pipeline([Resize()], scale_depth=True, sparse_collisions="drop", extra={"v": "label"})
+    assert repr(pipe) != repr(augundo.Pipeline([Resize()]))
+    again = eval(repr(pipe), {**vars(augundo)})
+    assert (again.options, again.extra, again.codes) == (pipe.options, pipe.extra, pipe.codes)
+    assert repr(augundo.Pipeline([])) == "Pipeline([], image_padding='border')"
+
+
+def test_a_record_is_unhashable_by_its_own_name() -> None:
+    _, record = augundo.Pipeline([HorizontalFlip(p=1.0)])(make_batch(), generator=0)
+    with pytest.raises(TypeError, match="unhashable type: 'Record'"):  # was 'OpRecord', from inside
+        hash(record)

@@ -571,8 +571,9 @@ def test_preset_disable() -> None:
     batch = make_batch()
     out, record = pipe(batch, generator=0)
     assert all(torch.equal(out[k], batch[k]) for k in batch)
-    # disabling a code the preset doesn't use is fine (e.g. RZU in kitti-mono)
-    assert augundo.preset("kitti-mono", disable=["RZU", "NOI"]).codes == EXPECTED_PRESETS["kitti-mono"]
+    # disabling a code the preset doesn't use disables nothing, and says so (e.g. RZU in kitti-mono)
+    with pytest.warns(UserWarning, match=r"preset 'kitti-mono' has no NOI, RZU: nothing disabled"):
+        assert augundo.preset("kitti-mono", disable=["RZU", "NOI"]).codes == EXPECTED_PRESETS["kitti-mono"]
     with pytest.raises(ValueError, match="XYZ"):
         augundo.preset("kitti-mono", disable=["XYZ"])
     # each call builds fresh transforms
@@ -715,3 +716,30 @@ def test_cuda_matches_cpu() -> None:
     u_c, v_c = rec_c.undo(pred.cuda())
     u, v = rec.undo(pred)
     assert torch.allclose(u_c.cpu(), u, atol=1e-5) and float((v_c.cpu() != v).float().mean()) < 1e-3
+
+
+# ---------------------------------------------------------------- mixed precision
+
+
+def test_under_autocast_the_pipeline_computes_as_without_it() -> None:
+    """Under torch.autocast (bf16-mixed training) Contrast raised "expected dtype c10::BFloat16 for
+    `end`" whenever it was applied, and K' came back rounded to bfloat16 (fx 721.54 -> 720.0)."""
+    k = torch.tensor([[721.54, 0, 609.6], [0, 721.54, 172.9], [0, 0, 1]]).repeat(2, 1, 1)
+    for seed in range(6):
+        batch = {"image": torch.rand(2, 3, 64, 224, generator=torch.Generator().manual_seed(seed)), "intrinsics": k}
+        pipe = augundo.preset("kitti-completion")
+        want, want_rec = pipe(batch, generator=seed)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            got, rec = pipe(batch, generator=seed)
+            undone, valid = rec.undo(got["image"][:, :1])
+        assert all(torch.equal(got[key], want[key]) for key in want), seed
+        assert torch.equal(undone, want_rec.undo(want["image"][:, :1])[0]) and undone.dtype == torch.float32
+
+
+def test_half_precision_intrinsics_are_computed_in_float32_and_rounded_once() -> None:
+    _, record = augundo.Pipeline([Rotate(p=1.0), Resize(p=1.0), Translate(p=1.0)])(
+        {"image": torch.rand(2, 3, 64, 224)}, generator=1)
+    k = torch.tensor([[721.54, 0, 609.6], [0, 721.54, 172.9], [0, 0, 1]]).repeat(2, 1, 1)
+    for dtype in (torch.float16, torch.bfloat16):
+        kd = k.to(dtype)
+        assert torch.equal(record.intrinsics(kd), record.intrinsics(kd.float()).to(dtype)), dtype

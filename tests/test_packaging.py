@@ -14,7 +14,9 @@ EXTRAS_ONLY = ("cv2", "skimage", "tqdm", "matplotlib", "kornia", "integrations")
 def test_the_library_declares_only_torch_and_numpy():
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    assert sorted(project["dependencies"]) == ["numpy", "torch"]
+    names = sorted(d.split(">")[0].split("=")[0].split("<")[0].strip() for d in project["dependencies"])
+    assert names == ["numpy", "torch"]
+    assert "torch>=2.4" in project["dependencies"]  # torch.is_autocast_enabled(device_type), torch.uint16
     assert (ROOT / "augundo" / "py.typed").is_file()
 
 

@@ -112,6 +112,17 @@ def length_list_arg(text: str) -> tuple[int, ...]:
     return lengths
 
 
+def check_lengths(vo_lengths: object) -> tuple[int, ...]:
+    """The Python API's ``vo_lengths``: one or more positive integers (metres), as a tuple; ValueError
+    otherwise (a string "2,4" failed deep inside, on int(",")), before any work."""
+    if isinstance(vo_lengths, (str, bytes)) or not hasattr(vo_lengths, "__iter__"):
+        raise ValueError(f"vo_lengths must be a sequence of positive integers (metres), e.g. (10, 20), got {vo_lengths!r}")
+    lengths = tuple(vo_lengths)
+    if not lengths or not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in lengths):
+        raise ValueError(f"vo_lengths must be one or more positive integers (metres), got {vo_lengths!r}")
+    return lengths
+
+
 def length_list_text(text: str) -> str:
     """:func:`length_list_arg`, checked and written back as ``"10,20,40"``, for runners that pass
     ``--vo-lengths`` on to eval's command line (the ablation runner, the pruning study)."""

@@ -116,6 +116,8 @@ class TrainLoop:
     def fit(self) -> Path:
         """Train to ``opts.steps`` (or until ``stopped``); returns the run folder."""
         opts, writer = self.opts, self.rank == 0
+        if writer:  # train() made it; a trainer built and fitted from Python may not have
+            self.out.mkdir(parents=True, exist_ok=True)
         log, val_log = (CsvLog(self.out / name, writer, fields)
                         for name, fields in (("log.csv", self.LOG_FIELDS), ("val.csv", self.VAL_FIELDS)))
         has_last = opts.resume and (self.out / "last.pt").exists()

@@ -29,7 +29,7 @@ from .sc_depth.evaluate import _odometry
 from .sc_depth.metrics import odometry_metrics, write_kitti_poses
 from .sc_depth.runfiles import write_json
 
-__all__ = ["ALIGNS", "align_list_arg", "sequence_metrics", "write_outputs", "print_summary"]
+__all__ = ["ALIGNS", "align_list_arg", "check_aligns", "sequence_metrics", "write_outputs", "print_summary"]
 
 ALIGNS = ("none", "scale", "7dof", "6dof")
 
@@ -41,6 +41,16 @@ def align_list_arg(text: str) -> tuple[str, ...]:
     if not names or bad:
         raise argparse.ArgumentTypeError(f"--align takes a comma list of {', '.join(ALIGNS)}, got {text!r}")
     return tuple(dict.fromkeys(names))
+
+
+def check_aligns(aligns: object) -> tuple[str, ...]:
+    """The Python API's ``aligns``: one or more of :data:`ALIGNS`; ValueError before any work (an
+    unknown one was recorded as every sequence's error, after the inference)."""
+    names = (aligns,) if isinstance(aligns, str) else tuple(aligns)
+    bad = [a for a in names if a not in ALIGNS]
+    if not names or bad:
+        raise ValueError(f"aligns must be one or more of {', '.join(ALIGNS)}, got {aligns!r}")
+    return names
 
 
 def sequence_metrics(out: Path, name: str, gt: np.ndarray, poses: np.ndarray, lengths: tuple[int, ...],

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..args import DefaultsHelpFormatter
-from ..odometry import align_list_arg, check_out, print_summary, write_outputs
+from ..args import DefaultsHelpFormatter, check_lengths
+from ..odometry import align_list_arg, check_aligns, check_out, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.distributed import device_for
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args, find_checkpoint
@@ -66,6 +66,7 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
              vo_lengths: tuple[int, ...] = DEFAULT_LENGTHS, aligns: tuple[str, ...] = ("none", "scale", "7dof"),
              device: str = "cpu", chunk: int = 32) -> dict:
     """Evaluate and write EVAL/; returns the metrics dict."""
+    vo_lengths, aligns = check_lengths(vo_lengths), check_aligns(aligns)
     check_out(out)
     dev = device_for(device, 0)
     path = find_checkpoint(checkpoint)

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from ..loop import TrainLoop, generator_seed, make_run_folder
 from ..sc_depth.distributed import device_for
+from ..sc_depth.options import problems_of
 from ..sc_depth.runfiles import (
     atomic_write,
     best_on_this_validation,
@@ -40,7 +41,7 @@ from ..sc_depth.runfiles import (
 from ..sc_depth.runfiles import load_weights as sc_load_weights
 from .data import Clips, PhotometricAug, training_clips, validation_clips
 from .model import DeepVO, load_weights
-from .options import DeepVOOptions, resumable_options
+from .options import DeepVOOptions, check_options, resumable_options
 
 __all__ = ["deepvo_loss", "DeepVOTrainer", "train", "prepare_run", "LOG_FIELDS", "VAL_FIELDS", "CKPT_KEYS"]
 
@@ -208,6 +209,10 @@ class DeepVOTrainer(TrainLoop):
 
 
 def train(opts: DeepVOOptions) -> Path:
-    """Train one run (the Python entry point of ``train``): check the data, write config, fit."""
+    """Train one run (the Python entry point of ``train``): check the options (ValueError naming every
+    problem, as the command line finds them), the data, write config, fit."""
+    problems = problems_of(opts, check_options)
+    if problems:
+        raise ValueError("train options: " + "; ".join(problems))
     prepare_run(opts)
     return DeepVOTrainer(opts).fit()

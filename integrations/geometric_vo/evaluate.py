@@ -15,8 +15,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..args import DefaultsHelpFormatter, size_arg
-from ..odometry import align_list_arg, check_out, print_summary, write_outputs
+from ..args import DefaultsHelpFormatter, check_lengths, size_arg
+from ..odometry import align_list_arg, check_aligns, check_out, print_summary, write_outputs
 from ..sc_depth.cli import user_errors_as_one_line
 from ..sc_depth.evaluate import DEFAULT_LENGTHS, add_eval_args
 from ..world.layout import check_frame_size, eval_sequences, load_image, read_sequence, resize_image, scale_intrinsics, stored_frame_size
@@ -37,6 +37,7 @@ def evaluate(data: str | Path, out: str | Path, sequences: list[str] | None = No
              settings: VOSettings = VOSettings(), size: tuple[int, int] | None = None) -> dict:
     """Run the VO over every sequence and write EVAL/; returns the metrics dict (``aligns``: scale
     and 7dof only, since the trajectory has unit steps)."""
+    vo_lengths, aligns = check_lengths(vo_lengths), check_aligns(aligns)
     unscaled = [a for a in aligns if a not in ("scale", "7dof")]
     if unscaled:
         raise ValueError(f"--align {','.join(unscaled)}: the geometric VO's steps have unit length, so only scale "

@@ -86,6 +86,9 @@ class StepResult:
 def to_gray(image: np.ndarray) -> np.ndarray:
     """(H, W, 3) RGB uint8 (or (H, W)) -> (H, W) uint8 grey."""
     img = np.asarray(image)
+    if img.dtype != np.uint8:  # a float frame in [0, 1] became 0/1: no corners, every pair "few_features"
+        raise TypeError(f"image must be uint8 (0-255), got {img.dtype}; a float frame in [0, 1] is "
+                        "(frame * 255).round().astype(np.uint8)")
     if img.ndim == 2:
         return img.astype(np.uint8, copy=False)
     if img.ndim != 3 or img.shape[2] != 3:
@@ -171,10 +174,17 @@ def run_sequence(images, K: np.ndarray, s: VOSettings = VOSettings()) -> tuple[n
     from ..sc_depth.metrics import chain_relative_poses
 
     K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or np.any(K[2] != (0, 0, 1)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        # OpenCV's error on a bad K was caught per pair as "no_essential": a trajectory of identities
+        raise ValueError(f"K must be a 3x3 camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+                         f"got {K.tolist() if K.size <= 16 else K.shape}")
     results: list[StepResult] = []
     previous, last = None, np.eye(4)
     for image in images:
         if previous is not None:
+            if np.shape(image)[:2] != np.shape(previous)[:2]:  # an OpenCV assertion inside the tracker
+                raise ValueError(f"run_sequence: frame {len(results) + 1} is {np.shape(image)[:2]}, the frame before "
+                                 f"it {np.shape(previous)[:2]}: a sequence's frames share one size")
             rel, status, tracks, inliers = step(previous, image, K, s)
             if rel is None:
                 rel = last

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import warnings
 from collections.abc import Iterable
 
@@ -164,17 +165,28 @@ class SkipNonFinite:
         return False
 
 
-def check_device(name: str) -> None:
-    """ValueError for ``--device cuda`` on a machine without a CUDA device."""
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is available")
+def check_device(name: object) -> None:
+    """ValueError for a device other than ``cpu``, ``cuda`` or ``cuda:N`` (a ``torch.device`` of
+    those too), or a CUDA one this machine does not have (any other name ran on the CPU, silently)."""
+    text = str(name) if isinstance(name, torch.device) else name
+    if not isinstance(text, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", text):
+        raise ValueError(f"device must be 'cpu', 'cuda' or 'cuda:N', got {name!r}")
+    if text.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {text}: no CUDA device is available")
+        if ":" in text and int(text.split(":")[1]) >= torch.cuda.device_count():
+            raise ValueError(f"--device {text}: this machine has {torch.cuda.device_count()} CUDA device(s)")
 
 
-def device_for(name: str, rank: int) -> torch.device:
-    """``cpu``, or this rank's CUDA device (``LOCAL_RANK``)."""
+def device_for(name: str | torch.device, rank: int) -> torch.device:
+    """``cpu``; ``cuda``: this rank's CUDA device (``LOCAL_RANK``); ``cuda:N``: that one."""
     check_device(name)
-    if name == "cuda":
+    text = str(name)
+    if text == "cuda":
         local = int(os.environ.get("LOCAL_RANK", rank))
         torch.cuda.set_device(local)
         return torch.device("cuda", local)
+    if text.startswith("cuda:"):
+        torch.cuda.set_device(int(text.split(":")[1]))
+        return torch.device(text)
     return torch.device("cpu")

@@ -26,7 +26,15 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from ..args import NETWORK_MIN_SIDE, DefaultsHelpFormatter, check_size, csv_arg, length_list_arg, network_size_arg
+from ..args import (
+    NETWORK_MIN_SIDE,
+    DefaultsHelpFormatter,
+    check_lengths,
+    check_size,
+    csv_arg,
+    length_list_arg,
+    network_size_arg,
+)
 from ..loop import check_out
 from ..world.layout import FrameDataset, eval_sequences
 from . import plots
@@ -148,6 +156,13 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
     """Evaluate and write EVAL/; returns the metrics dict (``align``: see the module doc)."""
     if align not in ALIGNS:
         raise ValueError(f"align must be one of {ALIGNS}, got {align!r}")
+    vo_lengths = check_lengths(vo_lengths)
+    if not isinstance(tta, int) or isinstance(tta, bool) or tta < 0:
+        raise ValueError(f"tta must be an integer >= 0 (0 or 1: off), got {tta!r}")
+    if tta > 1 and tta_aug not in TTA_AUGS:
+        raise ValueError(f"tta_aug must be one of {', '.join(TTA_AUGS)}, got {tta_aug!r}")
+    if not isinstance(picture_frames, int) or isinstance(picture_frames, bool) or picture_frames < 0:
+        raise ValueError(f"picture_frames must be an integer >= 0 (0: no depth pictures), got {picture_frames!r}")
     check_out(out)  # before the networks load and the sequences run
     dev = device_for(device, 0)
     ckpt_path = find_checkpoint(checkpoint)
@@ -174,10 +189,11 @@ def evaluate(data: str | Path, checkpoint: str | Path, out: str | Path, sequence
             depth = to_size(depth, gt.shape[-2:])  # SC-Depth's protocol: prediction resized to the GT
             all_gt.append(gt)
             all_pred.append(depth)
-            pick = np.linspace(0, len(frames) - 1, picture_frames).round().astype(int)
-            images = to_size(np.stack([frames[i]["image"].numpy() for i in pick]), gt.shape[-2:], image=True)
-            plots.plot_depth_comparison(out / f"depth_{name}.png", list(images.transpose(0, 2, 3, 1)),
-                                        gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
+            if picture_frames:
+                pick = np.linspace(0, len(frames) - 1, picture_frames).round().astype(int)
+                images = to_size(np.stack([frames[i]["image"].numpy() for i in pick]), gt.shape[-2:], image=True)
+                plots.plot_depth_comparison(out / f"depth_{name}.png", list(images.transpose(0, 2, 3, 1)),
+                                            gt[pick], depth[pick], [f"{name} #{i}" for i in pick])
         if seq.poses is not None:
             odometry[name] = _odometry(out, name, seq.poses, poses, vo_lengths, align)
     result = {"depth": _depth(all_gt, all_pred, garg_crop), "odometry": odometry,

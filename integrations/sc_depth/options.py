@@ -24,7 +24,7 @@ from ..memory import MALLOC_CHOICES, MALLOC_HELP
 from .pruning.projections import METHODS as PRUNE_METHODS
 
 __all__ = ["AUG_MODES", "TrainOptions", "option", "build_parser", "parse_train", "train_options", "parse_size",
-           "resumable_options", "read_config", "LEGACY_DEFAULTS"]
+           "resumable_options", "read_config", "LEGACY_DEFAULTS", "check_options", "problems_of"]
 
 AUG_MODES = ("none", "standard", "naive", "augundo")
 # What an option meant in runs written before it existed, where that differs from today's default
@@ -189,22 +189,52 @@ def read_options_file(cls: type, path: str | Path, legacy: dict | None = None, h
     unknown = sorted(set(data) - {f.name for f in fields(cls)})
     if unknown:
         raise ValueError(f"{p}: unknown options {', '.join(unknown)}{hint}")
-    hints = typing.get_type_hints(cls)
+    problems = value_problems(cls, data)
+    if problems:
+        raise ValueError(f"{p}: {problems[0]}")
     meta = {f.name: f.metadata for f in fields(cls)}
     for key, value in data.items():
-        if not _fits(value, hints[key]):
-            raise ValueError(f"{p}: option {key!r} must be {_describe(hints[key])}, got {json.dumps(value)}")
+        if size_minimum(meta[key].get("type")) is not None and value is not None:  # JSON has lists: the field's tuple
+            data[key] = tuple(value)
+    return {**(legacy or {}), **data}
+
+
+def value_problems(cls: type, values: dict) -> list[str]:
+    """What argparse checks on the flags, checked on values given otherwise (a config.json, an options
+    object built in Python): each value's type, a size's minimum, a choice among the field's choices."""
+    hints = typing.get_type_hints(cls)
+    meta = {f.name: f.metadata for f in fields(cls)}
+    problems = []
+    for key, value in values.items():
+        shown = json.dumps(value) if _jsonable(value) else repr(value)
+        if not _fits(list(value) if isinstance(value, tuple) else value, hints[key]):
+            problems.append(f"option {key!r} must be {_describe(hints[key])}, got {shown}")
+            continue
         minimum = size_minimum(meta[key].get("type"))
-        if minimum is not None and value is not None:  # JSON has lists: the field's tuple
+        if minimum is not None and value is not None:
             try:
                 check_size(value, minimum)
             except ValueError as e:
-                raise ValueError(f"{p}: option {key!r}: {e}") from None
-            data[key] = tuple(value)
+                problems.append(f"option {key!r}: {e}")
         choices = meta[key].get("choices")
         if choices is not None and value is not None and value not in choices:  # argparse checks only flags
-            raise ValueError(f"{p}: option {key!r} must be one of {', '.join(map(str, choices))}, got {json.dumps(value)}")
-    return {**(legacy or {}), **data}
+            problems.append(f"option {key!r} must be one of {', '.join(map(str, choices))}, got {shown}")
+    return problems
+
+
+def _jsonable(value: Any) -> bool:
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def problems_of(opts: Any, check: Callable[[Any], list[str]]) -> list[str]:
+    """Every problem with an options object built in Python, as the command line would find them:
+    :func:`value_problems` first (a wrong type makes the other checks meaningless), then ``check``."""
+    problems = value_problems(type(opts), {f.name: getattr(opts, f.name) for f in fields(opts)})
+    return problems or check(opts)
 
 
 def _fits(value: Any, hint: Any) -> bool:

@@ -26,7 +26,7 @@ from .metrics import depth_metrics
 from .model.losses import LossWeights, total_loss
 from .model.networks import DispResNet, PoseResNet
 from .modes import Predictions, Snippet, Views, make_views
-from .options import LEGACY_DEFAULTS, TrainOptions, resumable_options
+from .options import LEGACY_DEFAULTS, TrainOptions, check_options, problems_of, resumable_options
 from .pruning import build_pruner
 from .rundata import RunData
 from .runfiles import Checkpoints, load_init_weights
@@ -168,8 +168,13 @@ class Trainer(TrainLoop):
 def train(opts: TrainOptions) -> Path:
     """Train one run (the Python entry point of the ``train`` command): check the data, write config, fit.
 
-    ``opts.malloc == "keep"`` makes the whole process keep the memory it frees (integrations/memory.py),
-    so that the run's config.json says what the run had, whichever way it was started."""
+    ``opts`` get the command line's checks first (ValueError naming every problem). ``opts.malloc ==
+    "keep"`` (the default) makes the whole process keep the memory it frees (integrations/memory.py),
+    so that the run's config.json says what the run had, whichever way it was started; pass
+    ``malloc="default"`` to leave the C library's allocator alone."""
+    problems = problems_of(opts, check_options)
+    if problems:
+        raise ValueError("train options: " + "; ".join(problems))
     if not memory.use_malloc(opts.malloc) and opts.malloc == "keep":
         print("train: --malloc keep has no effect here (the C library is not glibc)", file=sys.stderr)
     prepare_run(opts)

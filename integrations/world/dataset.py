@@ -67,6 +67,9 @@ def split_names(names: list[str]) -> dict[str, list[str]]:
 def _check_args(out: Path, sequences: int, frames: int, size: tuple[int, int], seed: int, moving_objects: int) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"--out {out} already exists and is not an empty folder; pick a new one (nothing was written)")
+    for name, value in (("sequences", sequences), ("frames", frames), ("seed", seed), ("moving_objects", moving_objects)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool):  # 3.5 failed deep in numpy
+            raise ValueError(f"{name} must be an integer, got {value!r}")
     if sequences < 1:
         raise ValueError(f"sequences must be >= 1, got {sequences}")
     if frames < 3:

@@ -216,7 +216,18 @@ def _check_valid(valid: Tensor | None, name: str, shape: tuple[int, ...]) -> Non
         raise TypeError(f"losses: `{name}` must be a bool tensor, got {valid.dtype}")
 
 
+def _per_ref(**lists: object) -> None:
+    """One entry per reference frame means a list or tuple: a stacked (B, N, ...) tensor would be
+    iterated over its batch axis, and at B = N every shape check passed with samples and frames mixed."""
+    for name, value in lists.items():
+        if value is not None and not isinstance(value, (list, tuple)):
+            raise TypeError(f"losses: `{name}` must be a list (or tuple) with one entry per reference frame, got a "
+                            f"{type(value).__name__}" + (f" of shape {tuple(value.shape)}; pass list(x.unbind(1)) "
+                                                          "for a (B, N, ...) stack" if isinstance(value, Tensor) else ""))
+
+
 def _check_frames(tgt_img: Tensor, ref_imgs: Sequence[Tensor], ref_valids: Sequence[Tensor | None] | None) -> None:
+    _per_ref(ref_imgs=ref_imgs, ref_valids=ref_valids)
     check_shape(tgt_img, "tgt_img", (None, 3, None, None), "losses")
     if len(ref_imgs) == 0:
         raise ValueError("losses: `ref_imgs` must hold at least one reference frame")
@@ -279,6 +290,7 @@ def _photo_and_geometry(
     shape = tuple(tgt_img.shape)
     n = len(ref_imgs)
     tgt_scales = _scales(tgt_depth, "tgt_depth")
+    _per_ref(ref_depths=ref_depths, poses=poses, poses_inv=poses_inv)
     if not (len(ref_depths) == len(poses) == len(poses_inv) == n):
         raise ValueError(f"losses: `ref_depths`, `poses`, `poses_inv` need one entry per ref frame ({n}), "
                          f"got {len(ref_depths)}, {len(poses)}, {len(poses_inv)}")
